@@ -28,7 +28,7 @@ import numba
 from numba.extending import overload, register_jitable
 
 from . import _generated as gen
-from . import recursion
+from . import kernel, recursion
 from .cbers2 import Cbers2Model, N_X, N_Y
 from .recursion import OK, FilterError, RunResult
 
@@ -41,7 +41,7 @@ CHUNK = 4096
 def _source_digest():
     """Hash of everything the kernels are compiled from, and of numba's version."""
     h = hashlib.sha256(numba.__version__.encode())
-    for module in (recursion, gen):
+    for module in (recursion, kernel, gen):
         h.update(Path(module.__file__).read_bytes())
     h.update(Path(__file__).read_bytes())
     return h.hexdigest()[:16]
@@ -198,14 +198,17 @@ def _record_loop(kin, dss, omega0, Y, U, S, DT, QS, NSUB, GQ, Q, Q_gap, R, hinf,
     fv, Ff, fHf = np.empty(n), np.zeros((n, n)), np.zeros((n, n, n))
     hv, Hf, hHf = np.empty(m), np.zeros((m, n)), np.zeros((m, n, n))
     nothing = np.full(m, np.nan)
+    Qj = np.empty((n, n))
+    ws = kernel.workspace()
     for j in range(Y.shape[0]):
         for i in range(NSUB[j]):
-            Qj = QS[j] * Q + (2 * i + 1) * GQ[j] * Q_gap
+            for a in range(n):
+                for b in range(n):
+                    Qj[a, b] = QS[j] * Q[a, b] + (2 * i + 1) * GQ[j] * Q_gap[a, b]
             y = Y[j] if i == 0 else nothing
             _model(kin, dss, second, x, U[j], DT[j], omega0, S[j], fv, Ff, fHf, hv, Hf, hHf)
-            (status, detail, x_next, P_next, Pbar_next, lam_next, x_post, P_post, y_res,
-             min_eig, gamma_max, g, feasible, rejected) = recursion.step(
-                x, P, Pbar, lam, y, fv, Ff, fHf, hv, Hf, hHf, Qj, R, hinf, second, gamma,
+            status, detail, min_eig, gamma_max, g, feasible = kernel.step(
+                ws, x, P, Pbar, lam, y, fv, Ff, fHf, hv, Hf, hHf, Qj, R, hinf, second, gamma,
                 S_bar, s_scalar, policy, margin, G_is_M, eta, xi, gate)
             if status != OK:
                 info[0], info[1], info[2], info[3], info[4] = (status, k0 + j, detail, min_eig,
@@ -213,17 +216,17 @@ def _record_loop(kin, dss, omega0, Y, U, S, DT, QS, NSUB, GQ, Q, Q_gap, R, hinf,
                 return
             if i == 0:
                 out_xp[j] = x
-                out_x[j] = x_post
+                out_x[j] = ws.x_post
                 for a in range(n):
-                    out_Pd[j, a] = P_post[a, a]
+                    out_Pd[j, a] = ws.PM_inv[a, a]
                 out_min[j], out_gmax[j], out_gused[j], out_feas[j] = (min_eig, gamma_max, g,
                                                                       feasible)
-                out_inn[j] = y_res
-                out_rej[j] = rejected
-            x[:] = x_next
-            P[:] = P_next
-            Pbar[:] = Pbar_next
-            lam[:] = lam_next
+                out_inn[j] = ws.y_full
+                out_rej[j] = ws.rejected
+            x[:] = ws.x_next
+            P[:] = ws.P_next
+            Pbar[:] = ws.Pbar_next
+            lam[:] = ws.lam_next
     info[0], info[1] = OK, k0 + Y.shape[0]
 
 

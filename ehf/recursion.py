@@ -347,16 +347,14 @@ def quadratic_error(eta, Pbar, P, lam):
     return eta * Pbar + (1.0 - eta) * np.outer(Pl, Pl)
 
 
-def prior_limit(c, S_bar, s_scalar):
-    """Largest gamma with ``P^-1 - gamma S_bar > 0`` (no measurement): ``1 / lambda_max(P S_bar)``.
+def prior_allows(P_inv, gamma, S_bar):
+    """Whether ``P^-1 - gamma S_bar > 0``: gamma below the a-priori limit, the largest gamma
+    for which a step without measurements meets Eq. 15, ``1 / lambda_max(P S_bar)``.
 
-    ``c`` is the Cholesky factor of P, so ``lambda_max(P S_bar) = lambda_max(c^T S_bar c)``.
+    A Cholesky factor exists exactly when the matrix is positive definite, so no eigenvalue
+    problem is needed for the decision.
     """
-    if s_scalar > 0.0:
-        top = np.linalg.eigvalsh(c @ np.ascontiguousarray(c.T)).max() * s_scalar
-    else:
-        top = np.linalg.eigvalsh(np.ascontiguousarray(c.T) @ S_bar @ c).max()
-    return np.inf if top <= 0.0 else 1.0 / top
+    return cholesky(P_inv - gamma * S_bar)[1]
 
 
 def stopped(code, detail, x, P, Pbar, lam, min_eig, gamma_max, gamma_used, feasible, rejected):
@@ -430,7 +428,8 @@ def step(x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma, S_
     c, ok = cholesky(P)
     if not ok:
         return stopped(NOT_PD, 0, x, P, Pbar, lam, np.nan, np.nan, 0.0, False, rejected)
-    A, HtRinv = information(spd_inverse_from_factor(tril_inverse(c)), H_k, R_inv)
+    P_inv = spd_inverse_from_factor(tril_inverse(c))
+    A, HtRinv = information(P_inv, H_k, R_inv)
     ca, ok = cholesky(A)
     if not ok:
         return stopped(NOT_PD, 1, x, P, Pbar, lam, np.nan, np.nan, 0.0, False, rejected)
@@ -445,7 +444,7 @@ def step(x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma, S_
         feasible = min_eig > 0.0
         g = gamma
         if policy == GUARDED:
-            if not gamma * (1.0 + 1.0 / GUARD) <= prior_limit(c, S_bar, s_scalar):
+            if not prior_allows(P_inv, gamma * (1.0 + 1.0 / GUARD), S_bar):
                 g = 0.0
         elif not feasible:
             if policy == RAISE:
@@ -484,7 +483,7 @@ def step(x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma, S_
 
 #: Every function of this module that runs inside a step (the compiled engine compiles these).
 KERNELS = (cholesky, tril_inverse, spd_inverse_from_factor, trace_terms, available_rows,
-           residual, innovation_gate, information, stopped, eq15_check, prior_limit, gain, predicted_state, predicted_matrix,
+           residual, innovation_gate, information, stopped, eq15_check, prior_allows, gain, predicted_state, predicted_matrix,
            multiplier, quadratic_error, step)
 
 

@@ -1,0 +1,524 @@
+"""The compiled step at fixed size: Eqs. 10-15 for the CBERS-2 model's 6 states and 4
+measurements, written for the machine.
+
+:mod:`ehf.recursion` states the step in numpy: it is what the reference engine runs and
+what the notebooks show. Compiled as it stands, that form allocates a small array for
+nearly every product and hands each ``@`` to BLAS, whose call costs more than a 6x6
+product: about 5 us per EKF step here. Below, the same equations run as loops over sizes
+known when compiled, into buffers made once per record (:func:`workspace`).
+
+Each function names the function of :mod:`ehf.recursion` it computes, and the equation.
+``tests/test_kernel.py`` holds each equal to that function on random inputs, and
+``tests/test_fast.py`` holds whole runs equal to the reference engine. One thing is
+computed differently: Eq. 15's smallest eigenvalue, which :func:`smallest_eigenvalue` finds
+without solving an eigenvalue problem (LAPACK's call through numba would cost more than
+the rest of the step).
+
+Everything here is compiled by :mod:`ehf.fast` (``register_jitable``); it is not meant to
+be called from Python.
+"""
+
+from __future__ import annotations
+
+from collections import namedtuple
+
+import numpy as np
+from numba.extending import register_jitable
+
+from .cbers2 import N_X, N_Y
+from .recursion import (BOUND, EQ15_FAILED, GUARD, GUARDED, NON_FINITE, NOT_PD, OK, RAISE)
+
+jitable = register_jitable(nogil=True)
+
+#: Laguerre iterations :func:`smallest_eigenvalue` makes before it asks LAPACK (3 to 5 do
+#: on the shipped records).
+EIG_MOST = 20
+
+#: The buffers of one step, made once per record by :func:`workspace`; the names are the
+#: matrices of ``ehf.recursion.step``.
+Workspace = namedtuple("Workspace", [
+    "rows", "y_res", "y_full", "rejected",            # measurements present, y~, gate
+    "H_k", "R_k", "R_inv", "L", "L_inv",              # rows of H and R in use; factors
+    "P_inv", "A", "A_factor_inv", "A_inv", "E", "PM_inv",   # Eqs. 10, 12, 15
+    "HtRinv", "K", "Ky", "x_post", "x_next", "T", "P_next",  # Eqs. 10-12
+    "M", "FFt", "rhs", "lam_next", "Pl", "Pbar_next",        # Eqs. 13-14
+    "W", "d", "c", "w"])                             # Eq. 15's eigenvalue; scratch
+
+
+@jitable
+def workspace():
+    """The buffers of :func:`step` for n = 6 states and m = 4 measurements."""
+    n, m = N_X, N_Y
+    return Workspace(
+        np.empty(m, np.int64), np.empty(m), np.empty(m), np.zeros(m, np.bool_),
+        np.zeros((m, n)), np.zeros((m, m)), np.zeros((m, m)), np.zeros((n, n)),
+        np.zeros((n, n)),
+        np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)),
+        np.zeros((n, n)), np.zeros((n, n)),
+        np.zeros((n, m)), np.zeros((n, m)), np.zeros(n), np.zeros(n), np.zeros(n),
+        np.zeros((n, n)), np.zeros((n, n)),
+        np.zeros((n, n)), np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros(n),
+        np.zeros((n, n)),
+        np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros(n))
+
+
+# ----------------------------------------------------------------------------- linear algebra
+
+@jitable
+def factor(a, k, L):
+    """Lower Cholesky factor of ``a[:k, :k]`` into ``L[:k, :k]`` (zeros above the diagonal);
+    whether ``a`` is positive definite. :func:`ehf.recursion.cholesky_by_loops`.
+
+    ``a`` may be ``L`` itself (the factor then replaces the lower triangle)."""
+    for j in range(k):
+        d = a[j, j]
+        for q in range(j):
+            d -= L[j, q] * L[j, q]
+        if not d > 0.0:                  # also false for NaN
+            return False
+        d = np.sqrt(d)
+        L[j, j] = d
+        r = 1.0 / d
+        for i in range(j + 1, k):
+            v = a[i, j]
+            for q in range(j):
+                v -= L[i, q] * L[j, q]
+            L[i, j] = v * r
+        for i in range(j):
+            L[i, j] = 0.0
+    return True
+
+
+@jitable
+def invert_factor(L, k, L_inv, out):
+    """``out = (L L^T)^-1 = L^-T L^-1`` on the leading ``k x k`` blocks, with ``L_inv = L^-1``.
+    :func:`ehf.recursion.spd_inverse_from_factor` of :func:`ehf.recursion.tril_inverse`."""
+    for j in range(k):
+        L_inv[j, j] = 1.0 / L[j, j]
+    for j in range(k):
+        for i in range(j):
+            L_inv[i, j] = 0.0
+        for i in range(j + 1, k):
+            v = 0.0
+            for q in range(j, i):
+                v -= L[i, q] * L_inv[q, j]
+            L_inv[i, j] = v * L_inv[i, i]
+    for i in range(k):
+        for j in range(i, k):
+            v = 0.0
+            for q in range(j, k):
+                v += L_inv[q, i] * L_inv[q, j]
+            out[i, j] = v
+            out[j, i] = v
+
+
+@jitable
+def finite_vector(a):
+    """Whether every entry of the vector ``a`` is finite."""
+    for i in range(a.shape[0]):
+        if not np.isfinite(a[i]):
+            return False
+    return True
+
+
+@jitable
+def finite_matrix(a):
+    """Whether every entry of the matrix ``a`` is finite."""
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            if not np.isfinite(a[i, j]):
+                return False
+    return True
+
+
+@jitable
+def shifted_factor_exists(a, shift, S_bar, L):
+    """Whether ``a - shift S_bar`` is positive definite; its factor is left in ``L``.
+    With ``a = P^-1``: :func:`ehf.recursion.prior_allows`."""
+    n = N_X
+    for i in range(n):
+        for j in range(n):
+            L[i, j] = a[i, j] - shift * S_bar[i, j]
+    return factor(L, n, L)
+
+
+@jitable
+def trace_term(hessian, Pbar):
+    """``tr[hessian Pbar]``: one second-order term of Eq. 11 (:func:`ehf.recursion.trace_terms`)."""
+    n = N_X
+    v = 0.0
+    for i in range(n):
+        for j in range(n):
+            v += hessian[i, j] * Pbar[j, i]
+    return v
+
+
+@jitable
+def tridiagonal(A, T, d, c):
+    """Householder reduction of the symmetric ``A`` to a tridiagonal matrix with the same
+    eigenvalues: its diagonal into ``d`` and its squared off-diagonal into ``c`` (``T`` is
+    scratch)."""
+    n = N_X
+    for i in range(n):
+        for j in range(n):
+            T[i, j] = A[i, j]
+    v, p = d, c                  # scratch until d and c are written, below
+    for k in range(n - 2):
+        s = 0.0
+        for i in range(k + 1, n):
+            s += T[i, k] * T[i, k]
+        if s == 0.0:
+            T[k + 1, k] = 0.0
+            continue
+        alpha = -np.sqrt(s) if T[k + 1, k] > 0.0 else np.sqrt(s)
+        for i in range(k + 1, n):
+            v[i] = T[i, k]
+        v[k + 1] -= alpha
+        vv = 0.0
+        for i in range(k + 1, n):
+            vv += v[i] * v[i]
+        beta = 2.0 / vv
+        for i in range(k + 1, n):            # p = beta A v, then p - (beta v^T p / 2) v
+            t = 0.0
+            for j in range(k + 1, n):
+                t += T[i, j] * v[j]
+            p[i] = beta * t
+        K = 0.0
+        for i in range(k + 1, n):
+            K += v[i] * p[i]
+        K *= 0.5 * beta
+        for i in range(k + 1, n):
+            p[i] -= K * v[i]
+        for i in range(k + 1, n):            # A <- H A H = A - v p^T - p v^T
+            for j in range(k + 1, n):
+                T[i, j] -= v[i] * p[j] + p[i] * v[j]
+        T[k + 1, k] = alpha
+    for k in range(n - 1):
+        c[k] = T[k + 1, k] * T[k + 1, k]
+    for i in range(n):
+        d[i] = T[i, i]
+
+
+@jitable
+def smallest_eigenvalue(A, start, T, d, c):
+    """``lambda_min`` of the symmetric ``A``, given ``start <= lambda_min``: Eq. 15's
+    eigenvalue without an eigenvalue problem.
+
+    :func:`tridiagonal`, then Laguerre's iteration on the characteristic polynomial,
+    evaluated by its three-term recurrence. From below the smallest root of a polynomial
+    whose roots are all real, Laguerre's iterates rise to it without passing it, cubically
+    once near; the iteration stops when a step is below ``1e-13`` of the value or no
+    longer shrinks (rounding). About 0.4 us here, against 1.7 us for LAPACK through numba;
+    the two agree to the accuracy of either, about ``eps cond(A)`` relative (``tests/
+    test_kernel.py``). After :data:`EIG_MOST` iterations LAPACK decides.
+    """
+    n = N_X
+    tridiagonal(A, T, d, c)
+    x = start
+    previous = np.inf
+    for _ in range(EIG_MOST):
+        p0, p1 = 1.0, d[0] - x               # p, p' and p'' of det(T_k - x I), k = 1..n
+        dp0, dp1 = 0.0, -1.0
+        ddp0, ddp1 = 0.0, 0.0
+        for k in range(1, n):
+            a = d[k] - x
+            p0, p1 = p1, a * p1 - c[k - 1] * p0
+            dp0, dp1 = dp1, -p0 + a * dp1 - c[k - 1] * dp0
+            ddp0, ddp1 = ddp1, -2.0 * dp0 + a * ddp1 - c[k - 1] * ddp0
+        if p1 == 0.0:
+            return x
+        G = dp1 / p1
+        H = G * G - ddp1 / p1
+        root = np.sqrt(max(0.0, (n - 1) * (n * H - G * G)))
+        step = -n / (G - root if G < 0.0 else G + root)
+        if not abs(step) < previous:
+            return x
+        x += step
+        previous = abs(step)
+        if previous <= 1e-13 * abs(x):
+            return x
+    return np.linalg.eigvalsh(A)[0]
+
+
+# ----------------------------------------------------------------------------- the step
+
+@jitable
+def select_rows(y, hx, H, hH, R, P, Pbar, second, gate, rows, y_res, rejected, H_k, R_k):
+    """The rows in use: present (not NaN) and passed by the gate; their residual ``y~``
+    (Eq. 11, with the second-order term when ``second``), and ``H_k``, ``R_k``. Returns
+    their number q. :func:`ehf.recursion.available_rows`, :func:`~ehf.recursion.residual`
+    and :func:`~ehf.recursion.innovation_gate`."""
+    n, m = N_X, N_Y
+    q = 0
+    for r in range(m):
+        rejected[r] = False
+        if np.isnan(y[r]):
+            continue
+        res = y[r] - hx[r]
+        if second:
+            res -= 0.5 * trace_term(hH[r], Pbar)
+        if gate < np.inf:
+            spread = R[r, r]
+            for i in range(n):
+                Ph = 0.0
+                for j in range(n):
+                    Ph += P[i, j] * H[r, j]
+                spread += H[r, i] * Ph
+            if res * res > gate * gate * spread:
+                rejected[r] = True
+                continue
+        rows[q] = r
+        y_res[q] = res
+        q += 1
+    for a in range(q):
+        for j in range(n):
+            H_k[a, j] = H[rows[a], j]
+        for b in range(q):
+            R_k[a, b] = R[rows[a], rows[b]]
+    return q
+
+
+@jitable
+def information(P_inv, H_k, R_inv, q, HtRinv, A):
+    """``A_k = P_k^-1 + H_k^T R^-1 H_k`` and ``H_k^T R^-1`` (Eqs. 10, 12 and 15).
+    :func:`ehf.recursion.information`."""
+    n = N_X
+    for i in range(n):
+        for b in range(q):
+            v = 0.0
+            for c in range(q):
+                v += H_k[c, i] * R_inv[c, b]
+            HtRinv[i, b] = v
+    for i in range(n):
+        for j in range(n):
+            v = P_inv[i, j]
+            for b in range(q):
+                v += HtRinv[i, b] * H_k[b, j]
+            A[i, j] = v
+
+
+@jitable
+def eq15_check(A, A_factor_inv, gamma, S_bar, s_scalar, W, T, d, c):
+    """Eq. 15: smallest eigenvalue of ``A - gamma S_bar`` and the largest feasible gamma,
+    by :func:`smallest_eigenvalue`. :func:`ehf.recursion.eq15_check`."""
+    n = N_X
+    if s_scalar > 0.0:                       # A is positive definite: lambda_min > 0
+        a_min = smallest_eigenvalue(A, 0.0, T, d, c)
+        return a_min - gamma * s_scalar, a_min / s_scalar
+    for i in range(n):                       # W = -(L^-1 S_bar L^-T), so that its smallest
+        for j in range(n):                   # eigenvalue is minus the largest of Eq. 15's
+            v = 0.0
+            for a in range(n):
+                for b in range(n):
+                    v += A_factor_inv[i, a] * S_bar[a, b] * A_factor_inv[j, b]
+            W[i, j] = -v
+    trace = 0.0
+    for i in range(n):
+        trace -= W[i, i]
+    top = -smallest_eigenvalue(W, -trace, T, d, c)     # S_bar >= 0: in [0, trace]
+    gamma_max = np.inf if top <= 0.0 else 1.0 / top
+    bound = np.inf                           # Gershgorin: below every eigenvalue
+    for i in range(n):
+        for j in range(n):
+            W[i, j] = A[i, j] - gamma * S_bar[i, j]
+    for i in range(n):
+        r = 0.0
+        for j in range(n):
+            if j != i:
+                r += abs(W[i, j])
+        bound = min(bound, W[i, i] - r)
+    return smallest_eigenvalue(W, bound, T, d, c), gamma_max
+
+
+@jitable
+def predicted_state(x, fx, F, fH, Pbar, K, y_res, q, second, Ky, x_post, x_next):
+    """Eq. 11, ``x_k+1 = f(x_k) + 1/2 sum_i e_i tr[d2f_i/dx2 Pbar_k] + F_k K_k y~_k``, and the
+    filtered ``x_k + K_k y~_k``. :func:`ehf.recursion.predicted_state`."""
+    n = N_X
+    for i in range(n):
+        v = 0.0
+        for b in range(q):
+            v += K[i, b] * y_res[b]
+        Ky[i] = v
+        x_post[i] = x[i] + v
+    for i in range(n):
+        v = 0.0
+        for j in range(n):
+            v += F[i, j] * Ky[j]
+        x_next[i] = fx[i] + v
+    if second:
+        for i in range(n):
+            x_next[i] += 0.5 * trace_term(fH[i], Pbar)
+
+
+@jitable
+def predicted_matrix(F, PM_inv, Q, T, P_next):
+    """Eq. 12: ``P_k+1 = F_k P_k M_k^-1 F_k^T + Q``, symmetric by construction.
+    :func:`ehf.recursion.predicted_matrix`."""
+    n = N_X
+    for i in range(n):
+        for j in range(n):
+            v = 0.0
+            for c in range(n):
+                v += F[i, c] * PM_inv[c, j]
+            T[i, j] = v
+    for i in range(n):
+        for j in range(i, n):
+            v = 0.0
+            for c in range(n):
+                v += T[i, c] * F[j, c]
+            v += Q[i, j]
+            P_next[i, j] = v
+            P_next[j, i] = v
+
+
+@jitable
+def multiplier(F, P, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res, q, T, M, w, rhs, FFt, L, L_inv, lam_next):
+    """Eq. 13: ``lam_k+1 = (F F^T + xi I)^-1 F (G_k lam_k - H_k^T R^-1 y~_k)``, with
+    ``G_k = M_k = I - g S_bar P + H^T R^-1 H P`` or I; False where ``F F^T + xi I`` has no
+    Cholesky factor. :func:`ehf.recursion.multiplier`."""
+    n = N_X
+    if G_is_M:
+        for i in range(n):                   # T = H^T R^-1 H_k
+            for j in range(n):
+                v = 0.0
+                for b in range(q):
+                    v += HtRinv[i, b] * H_k[b, j]
+                T[i, j] = v
+        for i in range(n):                   # M = I - g S_bar P + T P
+            for j in range(n):
+                v = 1.0 if i == j else 0.0
+                s = 0.0
+                t = 0.0
+                for c in range(n):
+                    s += S_bar[i, c] * P[c, j]
+                    t += T[i, c] * P[c, j]
+                M[i, j] = v - g * s + t
+        for i in range(n):                   # w = G lam - H^T R^-1 y~
+            v = 0.0
+            for j in range(n):
+                v += M[i, j] * lam[j]
+            w[i] = v
+    else:
+        for i in range(n):
+            w[i] = lam[i]
+    for i in range(n):
+        v = 0.0
+        for b in range(q):
+            v += HtRinv[i, b] * y_res[b]
+        w[i] -= v
+    for i in range(n):                       # rhs = F w
+        v = 0.0
+        for j in range(n):
+            v += F[i, j] * w[j]
+        rhs[i] = v
+    for i in range(n):                       # F F^T + xi I
+        for j in range(i, n):
+            v = 0.0
+            for c in range(n):
+                v += F[i, c] * F[j, c]
+            if i == j:
+                v += xi
+            FFt[i, j] = v
+            FFt[j, i] = v
+    if not factor(FFt, n, L):
+        return False
+    invert_factor(L, n, L_inv, T)
+    for i in range(n):
+        v = 0.0
+        for j in range(n):
+            v += T[i, j] * rhs[j]
+        lam_next[i] = v
+    return True
+
+
+@jitable
+def quadratic_error(eta, Pbar, P, lam, Pl, Pbar_next):
+    """Eq. 14: ``Pbar_k+1 = eta Pbar_k + (1 - eta) P_k lam_k lam_k^T P_k``.
+    :func:`ehf.recursion.quadratic_error`."""
+    n = N_X
+    for i in range(n):
+        v = 0.0
+        for j in range(n):
+            v += P[i, j] * lam[j]
+        Pl[i] = v
+    for i in range(n):
+        for j in range(n):
+            Pbar_next[i, j] = eta * Pbar[i, j] + (1.0 - eta) * (Pl[i] * Pl[j])
+
+
+@register_jitable(nogil=True, inline='always')
+def step(ws, x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma, S_bar,
+         s_scalar, policy, margin, G_is_M, eta, xi, gate):
+    """One step of Eqs. 10-15: :func:`ehf.recursion.step` into the buffers ``ws``.
+
+    Takes the arguments of :func:`ehf.recursion.step` and returns ``(status, detail,
+    min_eig, gamma_max, gamma_used, feasible)``. The rest of what that function returns is
+    left in ``ws``: ``x_next``, ``P_next``, ``Pbar_next`` and ``lam_next`` (where ``second``;
+    else ``Pbar`` and ``lam`` carry over), ``x_post``, ``PM_inv``, ``y_full`` and ``rejected``.
+    """
+    n, m = N_X, N_Y
+    nan = np.nan
+    (rows, y_res, y_full, rejected, H_k, R_k, R_inv, L, L_inv, P_inv, A, A_factor_inv, A_inv,
+     E, PM_inv, HtRinv, K, Ky, x_post, x_next, T, P_next, M, FFt, rhs, lam_next, Pl,
+     Pbar_next, W, d, c, w) = ws
+    q = select_rows(y, hx, H, hH, R, P, Pbar, second, gate, rows, y_res, rejected, H_k, R_k)
+    if q > 0:
+        if not factor(R_k, q, L):
+            return NOT_PD, 3, nan, nan, 0.0, False
+        invert_factor(L, q, L_inv, R_inv)
+    if not factor(P, n, L):
+        return NOT_PD, 0, nan, nan, 0.0, False
+    invert_factor(L, n, L_inv, P_inv)
+    information(P_inv, H_k, R_inv, q, HtRinv, A)
+    if not factor(A, n, L):
+        return NOT_PD, 1, nan, nan, 0.0, False
+    invert_factor(L, n, A_factor_inv, A_inv)
+
+    min_eig, gamma_max, g, feasible = nan, nan, 0.0, True
+    if hinf:
+        if not finite_matrix(A_factor_inv):
+            return NON_FINITE, 0, nan, nan, 0.0, False
+        min_eig, gamma_max = eq15_check(A, A_factor_inv, gamma, S_bar, s_scalar,
+                                        W, T, d, c)                           # (15)
+        feasible = min_eig > 0.0
+        g = gamma
+        if policy == GUARDED:
+            if not shifted_factor_exists(P_inv, gamma * (1.0 + 1.0 / GUARD), S_bar, E):
+                g = 0.0
+        elif not feasible:
+            if policy == RAISE:
+                return EQ15_FAILED, 0, min_eig, gamma_max, gamma, False
+            g = margin * gamma_max if policy == BOUND else 0.0
+    if g != 0.0:
+        if not shifted_factor_exists(A, g, S_bar, E):
+            return NOT_PD, 2, min_eig, gamma_max, g, feasible
+        invert_factor(E, n, L_inv, PM_inv)                                     # P_k M_k^-1
+    else:
+        PM_inv[:] = A_inv
+
+    for i in range(n):                                                         # (10)
+        for b in range(q):
+            s = 0.0
+            for c in range(n):
+                s += PM_inv[i, c] * HtRinv[c, b]
+            K[i, b] = s
+    predicted_state(x, fx, F, fH, Pbar, K, y_res, q, second, Ky, x_post, x_next)  # (11)
+    if second:
+        if not multiplier(F, P, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res, q,
+                          T, M, w, rhs, FFt, L, L_inv, lam_next):              # (13)
+            return NOT_PD, 4, min_eig, gamma_max, g, feasible
+        quadratic_error(eta, Pbar, P, lam, Pl, Pbar_next)                      # (14)
+    else:
+        lam_next[:] = lam
+        Pbar_next[:] = Pbar
+    predicted_matrix(F, PM_inv, Q, T, P_next)                                  # (12)
+
+    if not (finite_vector(x_next) and finite_matrix(P_next) and finite_matrix(Pbar_next)
+            and finite_vector(lam_next)):
+        return NON_FINITE, 0, min_eig, gamma_max, g, feasible
+    for r in range(m):
+        y_full[r] = nan
+    for a in range(q):
+        y_full[rows[a]] = y_res[a]
+    return OK, 0, min_eig, gamma_max, g, feasible
