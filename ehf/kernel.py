@@ -447,7 +447,7 @@ def quadratic_error(eta, Pbar, P, lam, Pl, Pbar_next):
             Pbar_next[i, j] = eta * Pbar[i, j] + (1.0 - eta) * (Pl[i] * Pl[j])
 
 
-@register_jitable(nogil=True, inline='always')
+@jitable
 def step(ws, x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma, S_bar,
          s_scalar, policy, margin, G_is_M, eta, xi, gate):
     """One step of Eqs. 10-15: :func:`ehf.recursion.step` into the buffers ``ws``.
