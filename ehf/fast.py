@@ -1,11 +1,11 @@
 """The compiled engine: the record loop for the CBERS-2 model, compiled with numba.
 
-It runs the very functions of :mod:`ehf.recursion` (Eqs. 10-15) and of
-``ehf/_generated.py`` (the sympy model), compiled together into one loop over the
-record; nothing of the filter is written a second time. The only code of its own is
-the loop, a fixed-size 6x6 Cholesky factor that replaces :func:`ehf.recursion.cholesky`
-inside compiled code (numba's LAPACK call costs more than the factor at this size), and
-the choice of a cache directory. ``tests/test_fast.py`` proves the two engines agree.
+Each step evaluates the sympy model (``ehf/_generated.py``) and runs Eqs. 10-15 in their
+fixed-size form, :func:`ehf.kernel.step`: the functions of :mod:`ehf.recursion` written as
+loops for 6 states and 4 measurements, into buffers made once per record. The loop, the
+model's dispatch by variant and the choice of a cache directory are this module's own.
+``tests/test_kernel.py`` holds the kernel equal to :mod:`ehf.recursion` step by step, and
+``tests/test_fast.py`` holds whole runs equal to the reference engine.
 
 Importing this module imports numba; ``engine="numpy"`` never imports it.
 
@@ -123,6 +123,9 @@ def _jit(fn):
 
 
 # ---------------------------------------------------------------- the compiled pieces
+# The compiled UKF and MEKF (ehf.ukf, ehf.mekf) call functions of ehf.recursion: they are
+# compiled as they stand, except the Cholesky factor and triangular inverse, whose LAPACK
+# calls through numba cost more than the loops at this size.
 
 @overload(recursion.cholesky, jit_options={"nogil": True})
 def _cholesky_loops(a):

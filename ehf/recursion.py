@@ -27,12 +27,13 @@ Around the equations, two choices the paper leaves open: what a step does about 
 margin) and an innovation gate (:func:`innovation_gate`) that drops a measurement row
 whose residual is far outside its predicted spread.
 
-Every function here is plain numpy that numba can also compile: the reference engine
-(:mod:`ehf.filters`) calls them from Python, the compiled engine (:mod:`ehf.fast`)
-compiles the very same functions into its record loop. The only engine-specific code is
-the 6x6 Cholesky factor (:func:`cholesky`, :func:`tril_inverse`), which :mod:`ehf.fast`
-replaces with fixed-size loops for speed. Failures are returned as status codes, not
-raised, so that both engines report them with the same :func:`failure_message`.
+This module is the statement of the step: the reference engine (:mod:`ehf.filters`) runs
+it for any model, and the notebooks show it. The compiled engine (:mod:`ehf.fast`) runs the
+same functions in a fixed-size form, :mod:`ehf.kernel`, written as loops for the CBERS-2
+sizes because, compiled as they stand, these small products would spend most of a step
+allocating arrays and calling BLAS; ``tests/test_kernel.py`` holds the two equal. Failures
+are returned as status codes, not raised, so that both engines report them with the same
+:func:`failure_message`.
 
 The validated parameters of a filter are a :class:`Parameters`; its state is a
 :class:`State`. Both are frozen and checked when they are made, so no engine runs on
@@ -481,7 +482,8 @@ def step(x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma, S_
             min_eig, gamma_max, g, feasible, rejected)
 
 
-#: Every function of this module that runs inside a step (the compiled engine compiles these).
+#: The functions of this module that compiled code may call (ehf.fast registers them for the
+#: compiled UKF and MEKF; the compiled EKF, EHF and SOEHF run ehf.kernel).
 KERNELS = (cholesky, tril_inverse, spd_inverse_from_factor, trace_terms, available_rows,
            residual, innovation_gate, information, stopped, eq15_check, prior_allows, gain, predicted_state, predicted_matrix,
            multiplier, quadratic_error, step)

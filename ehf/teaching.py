@@ -303,7 +303,7 @@ def step_core():
     """The lines of :func:`ehf.recursion.step` from the information matrix to Eq. 12: the
     part that makes the step an EKF, an EHF or a SOEHF step, with its equation numbers."""
     lines = inspect.getsource(recursion.step).splitlines()
-    start = next(i for i, line in enumerate(lines) if "A, HtRinv = information" in line)
+    start = next(i for i, line in enumerate(lines) if "P_inv = spd_inverse_from_factor" in line)
     stop = next(i for i, line in enumerate(lines) if "P_next = predicted_matrix" in line)
     return "\n".join(line[4:] for line in lines[start:stop + 1])
 

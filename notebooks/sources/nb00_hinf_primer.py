@@ -227,11 +227,14 @@ update $x^+ = x_k + K_k\tilde y_k$, $P^+ = (P_k^{-1} + H^TR^{-1}H)^{-1}$ followe
 $x_{k+1} = f(x^+)$, $P_{k+1} = FP^+F^T + Q$ gives Eq. 11 once $f(x_k + K\tilde y) \approx f(x_k) + F_kK\tilde y$ (exact
 for a linear f). The workbook reports $x^+$ as its estimate.
 
-This is the code that runs, in `ehf/recursion.py`. The equation functions:
+This is the code that runs, in `ehf/recursion.py` (the reference engine runs it as it stands; the compiled engine runs
+the same functions written as fixed-size loops, `ehf/kernel.py`, which `tests/test_kernel.py` holds equal to these).
+The equation functions:
 """),
     code("""
-print(T.source(recursion.information, recursion.eq15_check, recursion.gain, recursion.predicted_state,
-               recursion.predicted_matrix, recursion.multiplier, recursion.quadratic_error))
+print(T.source(recursion.information, recursion.eq15_check, recursion.prior_allows, recursion.gain,
+               recursion.predicted_state, recursion.predicted_matrix, recursion.multiplier,
+               recursion.quadratic_error))
 """),
     md(r"""
 And the part of `recursion.step` that calls them. The rung is chosen by `hinf` (Eq. 15 and γ) and `second` (Eqs. 13–14 and the
