@@ -39,7 +39,7 @@ EIG_MOST = 20
 Workspace = namedtuple("Workspace", [
     "rows", "y_res", "y_full", "rejected",            # measurements present, y~, gate
     "H_k", "R_k", "R_inv", "L", "L_inv",              # rows of H and R in use; factors
-    "P_inv", "A", "A_factor_inv", "A_inv", "E", "PM_inv",   # Eqs. 10, 12, 15
+    "P_inv", "A", "A_factor_inv", "E", "PM_inv",            # Eqs. 10, 12, 15
     "HtRinv", "K", "Ky", "x_post", "x_next", "T", "P_next",  # Eqs. 10-12
     "M", "FFt", "rhs", "lam_next", "Pl", "Pbar_next",        # Eqs. 13-14
     "W", "d", "c", "w"])                             # Eq. 15's eigenvalue; scratch
@@ -54,7 +54,7 @@ def workspace():
         np.zeros((m, n)), np.zeros((m, m)), np.zeros((m, m)), np.zeros((n, n)),
         np.zeros((n, n)),
         np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)),
-        np.zeros((n, n)), np.zeros((n, n)),
+        np.zeros((n, n)),
         np.zeros((n, m)), np.zeros((n, m)), np.zeros(n), np.zeros(n), np.zeros(n),
         np.zeros((n, n)), np.zeros((n, n)),
         np.zeros((n, n)), np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros(n),
@@ -90,9 +90,9 @@ def factor(a, k, L):
 
 
 @jitable
-def invert_factor(L, k, L_inv, out):
-    """``out = (L L^T)^-1 = L^-T L^-1`` on the leading ``k x k`` blocks, with ``L_inv = L^-1``.
-    :func:`ehf.recursion.spd_inverse_from_factor` of :func:`ehf.recursion.tril_inverse`."""
+def tril_inverse(L, k, L_inv):
+    """``L_inv = L^-1`` of the lower-triangular ``L[:k, :k]``, by forward substitution.
+    :func:`ehf.recursion.tril_inverse_by_loops`."""
     for j in range(k):
         L_inv[j, j] = 1.0 / L[j, j]
     for j in range(k):
@@ -103,6 +103,12 @@ def invert_factor(L, k, L_inv, out):
             for q in range(j, i):
                 v -= L[i, q] * L_inv[q, j]
             L_inv[i, j] = v * L_inv[i, i]
+
+
+@jitable
+def spd_inverse_from_factor(L_inv, k, out):
+    """``out = L^-T L^-1``: the inverse of ``L L^T`` from ``L_inv = L^-1`` (leading ``k x k``).
+    :func:`ehf.recursion.spd_inverse_from_factor`."""
     for i in range(k):
         for j in range(i, k):
             v = 0.0
@@ -110,6 +116,29 @@ def invert_factor(L, k, L_inv, out):
                 v += L_inv[q, i] * L_inv[q, j]
             out[i, j] = v
             out[j, i] = v
+
+
+@jitable
+def invert_factor(L, k, L_inv, out):
+    """``out = (L L^T)^-1``, with ``L_inv = L^-1`` on the way (leading ``k x k`` blocks)."""
+    tril_inverse(L, k, L_inv)
+    spd_inverse_from_factor(L_inv, k, out)
+
+
+@jitable
+def solve_factor(L, b, z, out):
+    """``out = (L L^T)^-1 b`` by forward and back substitution (``z`` scratch; n x n)."""
+    n = N_X
+    for i in range(n):
+        v = b[i]
+        for j in range(i):
+            v -= L[i, j] * z[j]
+        z[i] = v / L[i, i]
+    for i in range(n - 1, -1, -1):
+        v = z[i]
+        for j in range(i + 1, n):
+            v -= L[j, i] * out[j]
+        out[i] = v / L[i, i]
 
 
 @jitable
@@ -298,6 +327,46 @@ def information(P_inv, H_k, R_inv, q, HtRinv, A):
 
 
 @jitable
+def covariance_form(P, q, H_k, R_k, T, S, L, L_inv, S_inv, K, PM_inv):
+    """The EKF's ``P M^-1 = (P^-1 + H^T R^-1 H)^-1`` and ``K = P M^-1 H^T R^-1`` (Eqs. 10,
+    12 at gamma = 0) by the matrix inversion lemma: ``K = P H^T (H P H^T + R)^-1`` and
+    ``P M^-1 = P - K H P``, one q x q factor instead of two 6 x 6 ones. False where
+    ``H P H^T + R`` has no Cholesky factor. The EKF rung of :func:`ehf.recursion.step`."""
+    n = N_X
+    for a in range(q):                       # T = H P (q x n)
+        for j in range(n):
+            v = 0.0
+            for c in range(n):
+                v += H_k[a, c] * P[c, j]
+            T[a, j] = v
+    for a in range(q):                       # S = H P H^T + R
+        for b in range(a, q):
+            v = R_k[a, b]
+            for c in range(n):
+                v += T[a, c] * H_k[b, c]
+            S[a, b] = v
+            S[b, a] = v
+    if q > 0:
+        if not factor(S, q, L):
+            return False
+        invert_factor(L, q, L_inv, S_inv)
+    for i in range(n):                       # K = (H P)^T S^-1
+        for b in range(q):
+            v = 0.0
+            for a in range(q):
+                v += T[a, i] * S_inv[a, b]
+            K[i, b] = v
+    for i in range(n):                       # P M^-1 = P - K H P
+        for j in range(i, n):
+            v = P[i, j]
+            for a in range(q):
+                v -= K[i, a] * T[a, j]
+            PM_inv[i, j] = v
+            PM_inv[j, i] = v
+    return True
+
+
+@jitable
 def eq15_check(A, A_factor_inv, gamma, S_bar, s_scalar, W, T, d, c):
     """Eq. 15: smallest eigenvalue of ``A - gamma S_bar`` and the largest feasible gamma,
     by :func:`smallest_eigenvalue`. :func:`ehf.recursion.eq15_check`."""
@@ -373,7 +442,8 @@ def predicted_matrix(F, PM_inv, Q, T, P_next):
 
 
 @jitable
-def multiplier(F, P, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res, q, T, M, w, rhs, FFt, L, L_inv, lam_next):
+def multiplier(F, P, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res, q, T, M, w, rhs, FFt,
+               L, lam_next):
     """Eq. 13: ``lam_k+1 = (F F^T + xi I)^-1 F (G_k lam_k - H_k^T R^-1 y~_k)``, with
     ``G_k = M_k = I - g S_bar P + H^T R^-1 H P`` or I; False where ``F F^T + xi I`` has no
     Cholesky factor. :func:`ehf.recursion.multiplier`."""
@@ -423,12 +493,7 @@ def multiplier(F, P, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res, q, T, M, w, 
             FFt[j, i] = v
     if not factor(FFt, n, L):
         return False
-    invert_factor(L, n, L_inv, T)
-    for i in range(n):
-        v = 0.0
-        for j in range(n):
-            v += T[i, j] * rhs[j]
-        lam_next[i] = v
+    solve_factor(L, rhs, w, lam_next)
     return True
 
 
@@ -459,24 +524,28 @@ def step(ws, x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma
     """
     n, m = N_X, N_Y
     nan = np.nan
-    (rows, y_res, y_full, rejected, H_k, R_k, R_inv, L, L_inv, P_inv, A, A_factor_inv, A_inv,
-     E, PM_inv, HtRinv, K, Ky, x_post, x_next, T, P_next, M, FFt, rhs, lam_next, Pl,
+    (rows, y_res, y_full, rejected, H_k, R_k, R_inv, L, L_inv, P_inv, A, A_factor_inv, E,
+     PM_inv, HtRinv, K, Ky, x_post, x_next, T, P_next, M, FFt, rhs, lam_next, Pl,
      Pbar_next, W, d, c, w) = ws
     q = select_rows(y, hx, H, hH, R, P, Pbar, second, gate, rows, y_res, rejected, H_k, R_k)
-    if q > 0:
-        if not factor(R_k, q, L):
+    if not hinf:                                                               # the EKF
+        if not factor(P, n, L):
+            return NOT_PD, 0, nan, nan, 0.0, False
+        if not covariance_form(P, q, H_k, R_k, T, E, L, L_inv, R_inv, K, PM_inv):
             return NOT_PD, 3, nan, nan, 0.0, False
-        invert_factor(L, q, L_inv, R_inv)
-    if not factor(P, n, L):
-        return NOT_PD, 0, nan, nan, 0.0, False
-    invert_factor(L, n, L_inv, P_inv)
-    information(P_inv, H_k, R_inv, q, HtRinv, A)
-    if not factor(A, n, L):
-        return NOT_PD, 1, nan, nan, 0.0, False
-    invert_factor(L, n, A_factor_inv, A_inv)
-
-    min_eig, gamma_max, g, feasible = nan, nan, 0.0, True
-    if hinf:
+        min_eig, gamma_max, g, feasible = nan, nan, 0.0, True
+    else:
+        if q > 0:
+            if not factor(R_k, q, L):
+                return NOT_PD, 3, nan, nan, 0.0, False
+            invert_factor(L, q, L_inv, R_inv)
+        if not factor(P, n, L):
+            return NOT_PD, 0, nan, nan, 0.0, False
+        invert_factor(L, n, L_inv, P_inv)
+        information(P_inv, H_k, R_inv, q, HtRinv, A)
+        if not factor(A, n, L):
+            return NOT_PD, 1, nan, nan, 0.0, False
+        tril_inverse(L, n, A_factor_inv)
         if not finite_matrix(A_factor_inv):
             return NON_FINITE, 0, nan, nan, 0.0, False
         min_eig, gamma_max = eq15_check(A, A_factor_inv, gamma, S_bar, s_scalar,
@@ -490,23 +559,22 @@ def step(ws, x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma
             if policy == RAISE:
                 return EQ15_FAILED, 0, min_eig, gamma_max, gamma, False
             g = margin * gamma_max if policy == BOUND else 0.0
-    if g != 0.0:
-        if not shifted_factor_exists(A, g, S_bar, E):
-            return NOT_PD, 2, min_eig, gamma_max, g, feasible
-        invert_factor(E, n, L_inv, PM_inv)                                     # P_k M_k^-1
-    else:
-        PM_inv[:] = A_inv
-
-    for i in range(n):                                                         # (10)
-        for b in range(q):
-            s = 0.0
-            for c in range(n):
-                s += PM_inv[i, c] * HtRinv[c, b]
-            K[i, b] = s
+        if g != 0.0:
+            if not shifted_factor_exists(A, g, S_bar, E):
+                return NOT_PD, 2, min_eig, gamma_max, g, feasible
+            invert_factor(E, n, L_inv, PM_inv)                                 # P_k M_k^-1
+        else:
+            spd_inverse_from_factor(A_factor_inv, n, PM_inv)                   # E = A
+        for i in range(n):                                                     # (10)
+            for b in range(q):
+                v = 0.0
+                for j in range(n):
+                    v += PM_inv[i, j] * HtRinv[j, b]
+                K[i, b] = v
     predicted_state(x, fx, F, fH, Pbar, K, y_res, q, second, Ky, x_post, x_next)  # (11)
     if second:
         if not multiplier(F, P, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res, q,
-                          T, M, w, rhs, FFt, L, L_inv, lam_next):              # (13)
+                          T, M, w, rhs, FFt, L, lam_next):                     # (13)
             return NOT_PD, 4, min_eig, gamma_max, g, feasible
         quadratic_error(eta, Pbar, P, lam, Pl, Pbar_next)                      # (14)
     else:
