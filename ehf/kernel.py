@@ -239,7 +239,8 @@ def smallest_eigenvalue(A, start, T, d, c):
     once near; the iteration stops when a step is below ``1e-13`` of the value or no
     longer shrinks (rounding). About 0.4 us here, against 1.7 us for LAPACK through numba;
     the two agree to the accuracy of either, about ``eps cond(A)`` relative (``tests/
-    test_kernel.py``). After :data:`EIG_MOST` iterations LAPACK decides.
+    test_kernel.py``). After :data:`EIG_MOST` iterations, or where the polynomial overflows,
+    LAPACK decides.
     """
     n = N_X
     tridiagonal(A, T, d, c)
@@ -260,6 +261,8 @@ def smallest_eigenvalue(A, start, T, d, c):
         H = G * G - ddp1 / p1
         root = np.sqrt(max(0.0, (n - 1) * (n * H - G * G)))
         step = -n / (G - root if G < 0.0 else G + root)
+        if not np.isfinite(step):            # the polynomial overflowed: LAPACK decides
+            break
         if not abs(step) < previous:
             return x
         x += step

@@ -167,3 +167,9 @@ def test_smallest_eigenvalue_agrees_with_lapack_to_its_accuracy(compiled):
         B = A - rng.uniform(0.5, 2.0) * exact[0] * np.eye(n)   # indefinite or nearly
         start = -np.abs(B).sum()
         assert abs(smallest(B, start) - np.linalg.eigvalsh(B)[0]) <= 64 * eps * exact[-1]
+
+
+def test_smallest_eigenvalue_falls_back_to_lapack_where_the_polynomial_overflows(compiled):
+    A = spd(np.random.default_rng(5), 10.0 ** np.array([60, 61, 62, 63, 64, 65]))
+    exact = np.linalg.eigvalsh(A)[0]
+    assert compiled[1](A, 0.0) == pytest.approx(exact, rel=1e-9)
