@@ -9,10 +9,13 @@ known when compiled, into buffers made once per record (:func:`workspace`).
 
 Each function names the function of :mod:`ehf.recursion` it computes, and the equation.
 ``tests/test_kernel.py`` holds each equal to that function on random inputs, and
-``tests/test_fast.py`` holds whole runs equal to the reference engine. One thing is
-computed differently: Eq. 15's smallest eigenvalue, which :func:`smallest_eigenvalue` finds
-without solving an eigenvalue problem (LAPACK's call through numba would cost more than
-the rest of the step).
+``tests/test_fast.py`` holds whole runs equal to the reference engine. Two things are
+computed another way, to the same values:
+
+* Eq. 15's smallest eigenvalue, which :func:`smallest_eigenvalue` finds without solving an
+  eigenvalue problem (LAPACK's call through numba costs more than the rest of the step);
+* the EKF's ``P M^-1`` and ``K`` (gamma = 0), by the matrix inversion lemma
+  (:func:`covariance_form`): one q x q factor instead of two 6 x 6 ones.
 
 Everything here is compiled by :mod:`ehf.fast` (``register_jitable``); it is not meant to
 be called from Python.
