@@ -56,6 +56,12 @@ class Arrays:
         """Q of each step relative to Q of the nominal interval."""
         return self.dt / self.dt_nominal
 
+    @property
+    def gap_q(self):
+        """The weight of ``Q_gap`` of each step: ``dt^2`` across a bridged gap, else 0
+        (:func:`ehf.recursion.step_plan`)."""
+        return np.where(self.substeps > 1, self.dt**2, 0.0)
+
 
 def arrays(record, gap_factor=data.GAP_FACTOR):
     """Split a validated record frame into filter inputs.
@@ -136,7 +142,7 @@ def run_arrays(a, filter="soehf", options=Options(), engine="auto", progress=Non
     parameters = options.parameters(filter, dt=a.dt_nominal)
     state = options.initial_state()
     model = options.model()
-    gap_q = np.where(a.substeps > 1, a.dt**2, 0.0)
+    gap_q = a.gap_q
     Q_gap = tuning.gap_rate_weight()
     if filter == "ukf":            # its own loop (ehf.ukf), compiled or not
         from . import ukf
