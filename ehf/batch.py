@@ -26,6 +26,8 @@ import pandas as pd
 from . import _generated as gen
 from . import fast, kernel, recursion, tuning
 from .cbers2 import N_X, N_Y, STATE, Cbers2Model
+from .metrics import converged_window
+from .pipeline import Arrays
 from .recursion import CAUSES, OK, Parameters, State
 
 #: Jobs per compiled call at most: small enough that threads share uneven jobs well, large
@@ -107,7 +109,6 @@ def _stack_records(records, window):
     """The records' arrays stacked along time, each checked as :func:`ehf.fast.run` checks
     them: ``(start, Y, U, S, DT, QS, NSUB, GQ, TRUTH, WIN)``, record r in rows
     ``start[r]:start[r+1]``."""
-    from .pipeline import Arrays
     parts = []
     for r, a in enumerate(records):
         if not isinstance(a, Arrays):
@@ -233,11 +234,10 @@ def run_batch(model, records, configurations, jobs=None, window=None, workers=1)
         not match the model, jobs that are not pairs of existing indices, or ``workers``
         below 1.
     """
-    from .metrics import converged_window
     if not isinstance(model, Cbers2Model):
         raise ValueError("the batched kernel runs the CBERS-2 model only (ehf.cbers2.model); "
                          "run other models one by one with engine='numpy' (ehf.filters)")
-    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
     records, configurations = list(records), list(configurations)
     jobs = _jobs(jobs, len(records), len(configurations))
@@ -274,7 +274,7 @@ def _summary(jobs, steps, scored, out):
     ok = out["status"] == OK
 
     def unless_stopped(v):
-        return np.where(ok if v.ndim == 1 else ok[:, None], v, np.nan)
+        return np.where(ok, v, np.nan)
 
     with np.errstate(invalid="ignore", divide="ignore"):
         mse = out["sq_err"] / scored[:, None]

@@ -133,6 +133,7 @@ def test_no_jobs_gives_an_empty_table(records):
     (dict(jobs=[(0, 0, 0)]), r"pairs of integers, shape \(J, 2\)"),
     (dict(jobs=[(0.0, 1.0)]), "pairs of integers"),
     (dict(workers=0), "workers must be an integer >= 1"),
+    (dict(workers=1.5), "workers must be an integer >= 1"),
     (dict(model="pendulum"), "CBERS-2 model only"),
     (dict(configurations="R 3x3"), "configuration 0 does not match the CBERS-2 model: the "
                                    "model has 6 states and 4 measurements"),
