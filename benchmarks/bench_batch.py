@@ -205,16 +205,16 @@ def projection(rows, threads, campaigns):
           f"ran {threads['speedup']:.2f}x faster than 1 on {threads['cores_used']:.2f} cores' "
           "worth of CPU, and the mix of filters did "
           f"{threads['per_cpu_second']:,.0f} filter-steps per CPU-second on 2 threads. "
-          "\"With Dask's overhead\" divides by the worst wall / (kernel / workers) of the "
-          f"campaigns above ({overhead:.2f}; NaN with --quick), whose tasks also simulate "
-          "and score each record.\n")
+          "\"With Dask's overhead\" multiplies the time by the worst wall / (kernel / "
+          f"workers) of the campaigns above ({overhead:.2f}; NaN with --quick), whose tasks "
+          "also simulate and score each record.\n")
     print("| cluster | cores | filter-steps/s | campaign | with Dask's overhead | FilterPy's "
           "EKF on the same cores |")
     print("|---|---:|---:|---:|---:|---:|")
     for label, cores in (("one 64-core node", 64), ("10 nodes x 64 cores", 640)):
         rate = per_core * cores
         print(f"| {label} | {cores} | {rate:,.0f} | {steps / rate / 60:.1f} min | "
-              f"{steps / rate * overhead / 60:.1f} min | {steps / (fp * cores) / 3600:.1f} h |")
+              f"{steps / rate * overhead / 60:.1f} min | {steps / (fp * cores) / 60:.1f} min |")
 
 
 def main(argv=None):
