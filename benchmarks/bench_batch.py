@@ -1,7 +1,7 @@
 """Benchmark: the batched kernel (ehf.batch.run_batch) against FilterPy and the per-record path.
 
     pip install -r benchmarks/requirements.txt     # FilterPy, for benchmarking only
-    python benchmarks/bench_batch.py               # about two minutes
+    python benchmarks/bench_batch.py               # about a minute
     python benchmarks/bench_batch.py --quick       # well under a minute, no Dask campaign
 
 In one run, on simulated records (``ehf.simulate``), it prints markdown tables of:
@@ -43,7 +43,7 @@ from ehf.simulate import simulate  # noqa: E402
 from ehf.tuning import default_tuning  # noqa: E402
 
 FILTERS = ("ekf", "ehf", "soehf")
-OPTIONS = Options(gamma=1e-3)           # a gamma the H-infinity filters keep at every step
+OPTIONS = Options(gamma=1e-3)   # Eq. 15 holds at every step of these records: no stop, no bound
 
 
 def records(count, duration, first_seed=0):
