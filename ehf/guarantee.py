@@ -107,6 +107,21 @@ def _pd_inverse(M, name):
     return np.linalg.inv(M)
 
 
+def error_energy(errors, S_bar):
+    """The numerator of :func:`energy_ratio`: ``sum_k e_k^T S_bar e_k`` (errors (N, n))."""
+    e = np.atleast_2d(np.asarray(errors, dtype=float))
+    if not np.all(np.isfinite(e)):
+        raise ValueError("errors must be finite")
+    return float(np.einsum("ki,ij,kj->", e, np.asarray(S_bar, dtype=float), e))
+
+
+def ratio(numerator, denominator):
+    """``numerator / denominator``; 0 when both are 0, ``inf`` when only the denominator is."""
+    if denominator > 0:
+        return numerator / denominator
+    return 0.0 if numerator == 0 else np.inf
+
+
 def energy_terms(errors, S_bar, x0_error, P0, w, Q, v, R):
     """The numerator and the three denominator terms of :func:`energy_ratio`, as a dict.
 
@@ -118,9 +133,7 @@ def energy_terms(errors, S_bar, x0_error, P0, w, Q, v, R):
     S = np.atleast_2d(np.asarray(S_bar, dtype=float))
     if S.shape != (n, n):
         raise ValueError(f"S_bar must be ({n}, {n}), got {S.shape}")
-    if not np.all(np.isfinite(e)):
-        raise ValueError("errors must be finite")
-    numerator = float(np.einsum("ki,ij,kj->", e, S, e))
+    numerator = error_energy(e, S)
 
     e0 = np.asarray(x0_error, dtype=float).reshape(-1)
     x0_term = float(e0 @ _pd_inverse(P0, "P0") @ e0)
@@ -198,9 +211,7 @@ def energy_ratio(errors, S_bar, x0_error, P0, w, Q, v, R):
         J; 0 when numerator and denominator are both 0, ``inf`` when only the denominator is.
     """
     t = energy_terms(errors, S_bar, x0_error, P0, w, Q, v, R)
-    if t["denominator"] > 0:
-        return t["numerator"] / t["denominator"]
-    return 0.0 if t["numerator"] == 0 else np.inf
+    return ratio(t["numerator"], t["denominator"])
 
 
 # ----------------------------------------------------------------------------- linear models

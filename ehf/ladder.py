@@ -126,21 +126,6 @@ def _options(variant, options):
     return options.replace(S_bar=variant.S_bar, gamma=variant.gamma)
 
 
-def energy_denominator(disturbance):
-    """The denominator of Eq. 6's J for a record (the same for every filter), or NaN.
-
-    ``disturbance`` is :func:`ehf.pipeline.energy`'s ``(w, v, weights)`` (None without truth).
-    """
-    from .guarantee import energy_terms
-    if disturbance is None:
-        return np.nan
-    w, v, (S_bar, x0e, P0, Q, R) = disturbance
-    try:
-        return energy_terms(np.zeros((1, len(x0e))), S_bar, x0e, P0, w, Q, v, R)["denominator"]
-    except ValueError:                  # a disturbance outside the range of a singular Q
-        return np.nan
-
-
 def score(a, result, denominator, s_bars=S_BARS):
     """Scores of one run against truth over the converged window.
 
@@ -149,7 +134,7 @@ def score(a, result, denominator, s_bars=S_BARS):
     a : ehf.pipeline.Arrays
     result : ehf.recursion.RunResult
     denominator : float
-        :func:`energy_denominator` of the record.
+        :func:`ehf.pipeline.energy_denominator` of the record.
 
     Returns
     -------
@@ -230,7 +215,7 @@ def run_scenario(name, scenario, options=Options(), n_runs=30, base_seed=BASE_SE
     def one(task):
         i, seed = task
         a = pipeline.arrays(sim.simulate(scenario, seed=seed))
-        denominator = energy_denominator(pipeline.energy(a, options, engine))
+        denominator = pipeline.energy_denominator(pipeline.energy(a, options, engine))
         err_rows, run_rows, nees = [], [], {}
         for v in rungs:
             if v.filter == "ukf" and ukf_runs is not None and i >= ukf_runs:

@@ -19,8 +19,8 @@ from . import simulate as sim
 from .cbers2 import STATE
 from .metrics import error_metrics, nominal_share
 from .options import PAPER_FILTERS, Options, check_filters
-from .pipeline import (arrays, energy, energy_ratio, nominal_gamma, resolve_engine, run_arrays,
-                       stop_message, workers_for)
+from .pipeline import (arrays, energy, energy_denominator, energy_ratio, nominal_gamma,
+                       resolve_engine, run_arrays, stop_message, workers_for)
 from .recursion import FilterError
 
 
@@ -124,6 +124,7 @@ def score_record(a, filters, options, engine, catch=False):
         Metrics are NaN where the filter did not finish.
     """
     disturbance = energy(a, options, engine)
+    denominator = energy_denominator(disturbance)          # shared by every filter
     rows = []
     for name in filters:
         start = time.perf_counter()
@@ -143,7 +144,7 @@ def score_record(a, filters, options, engine, catch=False):
         m = error_metrics(a.t, res.x, res.P_diag, a.truth)
         shares = dict(feasible_share=float(np.mean(res.feasible)),
                       nominal_share=nominal_share(res.gamma_used, nominal_gamma(name, options)),
-                      energy_ratio=energy_ratio(res, a, disturbance))
+                      energy_ratio=energy_ratio(res, a, disturbance, denominator))
         rows += [dict(filter=name, state=r.state, rmse=r.rmse, mse_over_P=r.mse_over_P,
                       mean_P=r.mean_P, **shares, status="ok", error="", kernel_s=kernel)
                  for r in m.itertuples()]

@@ -224,15 +224,37 @@ def energy(a, options, engine="auto"):
     return w, v, (options.S_bar_matrix(), a.truth[0] - np.asarray(options.x0), P0, Q, R)
 
 
-def energy_ratio(result, a, disturbance):
-    """Eq. 6's energy ratio J of a run's predicted estimates (NaN where it cannot be had)."""
+def energy_denominator(disturbance):
+    """The denominator of Eq. 6's J for a record (the same for every filter), or NaN.
+
+    ``disturbance`` is :func:`energy`'s ``(w, v, weights)`` (None without truth).
+    """
+    from .guarantee import energy_terms
+    if disturbance is None:
+        return np.nan
+    w, v, (S_bar, x0e, P0, Q, R) = disturbance
+    try:
+        return energy_terms(np.zeros((1, len(x0e))), S_bar, x0e, P0, w, Q, v, R)["denominator"]
+    except ValueError:                  # a disturbance outside the range of a singular Q
+        return np.nan
+
+
+def energy_ratio(result, a, disturbance, denominator=None):
+    """Eq. 6's energy ratio J of a run's predicted estimates (NaN where it cannot be had).
+
+    ``denominator``: :func:`energy_denominator` of the record, when several filters share it.
+    """
     from . import guarantee
     if disturbance is None or len(result.x_prior) < len(a.t):
         return float("nan")
-    w, v, (S_bar, x0_error, P0, Q, R) = disturbance
+    if denominator is None:
+        denominator = energy_denominator(disturbance)
+    if np.isnan(denominator):
+        return float("nan")
     try:
-        return guarantee.energy_ratio(result.x_prior - a.truth, S_bar, x0_error, P0, w, Q, v, R)
-    except ValueError:                  # a disturbance outside the range of a singular Q
+        return guarantee.ratio(guarantee.error_energy(result.x_prior - a.truth,
+                                                      disturbance[2][0]), denominator)
+    except ValueError:                  # non-finite errors: a run that went off scale
         return float("nan")
 
 
@@ -294,6 +316,7 @@ def compare(record, filters=PAPER_FILTERS, options=Options(), engine="auto", pro
     with ThreadPoolExecutor(workers_for(len(filters), engine, workers)) as pool:
         runs = list(pool.map(one, filters))
     disturbance = energy(a, options, engine)
+    denominator = energy_denominator(disturbance)          # shared by every filter
     results, frames, rows = {}, [], []
     for name, (res, failure) in zip(filters, runs):
         results[name] = res
@@ -316,7 +339,7 @@ def compare(record, filters=PAPER_FILTERS, options=Options(), engine="auto", pro
         m["stopped_t"] = np.nan if failure is None else t[failure.step]
         m["message"] = "" if failure is None else stop_message(name, t, failure)
         m["rejected"] = int(res.rejected.sum())
-        m["energy_ratio"] = energy_ratio(res, a, disturbance)
+        m["energy_ratio"] = energy_ratio(res, a, disturbance, denominator)
         g = nominal_gamma(name, options)
         m["energy_bound"] = 1.0 / g if g > 0 else np.inf
         m["gaps"] = len(a.time.gaps)
