@@ -15,6 +15,7 @@ on 2 workers, each into a fresh temporary store. For each it prints:
 * ``overhead = wall / (kernel / workers)``: 1 would be no cost at all besides the filters;
   what is above it is simulating the records, scoring them, scheduling and storing
   (target: at most 1.5);
+* ``of Dask = wall / (tasks / workers)``: the part of it that is scheduling and storing;
 * filter-steps per second per core, from which it projects, labelled as a projection, a
   64-core node and a 10-node cluster of such nodes.
 """
@@ -74,7 +75,8 @@ def main(argv=None):
     cases = [(args.seeds, args.duration, 1), (args.seeds, args.duration, 2),
              (2 * args.seeds, args.duration, 2), (args.seeds, args.duration / 2, 2)]
     head = (f"{'workers':>7} {'records':>7} {'length s':>8} {'runs':>5} {'start s':>7} "
-            f"{'wall s':>7} {'tasks s':>7} {'kernel s':>8} {'overhead':>8} {'steps/s/core':>12}")
+            f"{'wall s':>7} {'tasks s':>7} {'kernel s':>8} {'overhead':>8} {'of Dask':>7} "
+            f"{'steps/s/core':>12}")
     print(head)
     results = []
     for seeds, duration, workers in cases:
@@ -83,10 +85,13 @@ def main(argv=None):
         assert r["stored"] == r["runs"], r
         print(f"{r['workers']:>7} {r['records']:>7} {r['duration']:>8.0f} {r['runs']:>5} "
               f"{r['start']:>7.2f} {r['wall']:>7.2f} {r['run']:>7.2f} {r['kernel']:>8.2f} {r['overhead']:>8.2f} "
-              f"{r['per_core']:>12,.0f}", flush=True)
+              f"{r['wall'] / (r['run'] / r['workers']):>7.2f} {r['per_core']:>12,.0f}", flush=True)
     worst = max(r["overhead"] for r in results)
     print(f"\noverhead target wall / (kernel / workers) <= 1.5: worst {worst:.2f} "
           f"({'met' if worst <= 1.5 else 'NOT met'})")
+    dask_worst = max(r["wall"] / (r["run"] / r["workers"]) for r in results)
+    print(f"of which Dask and the store (wall / (tasks / workers), the tasks simulating and scoring "
+          f"their records besides the filters): worst {dask_worst:.2f}")
     one, two = results[0], results[1]
     print(f"speed-up 1 -> 2 workers: {one['wall'] / two['wall']:.2f}x "
           f"(wall {one['wall']:.2f} s -> {two['wall']:.2f} s)")
