@@ -256,7 +256,7 @@ def _compile_notice(engine, progress):
         return
     from . import fast
     if not fast.compiled_before():
-        progress.say("compiling the filters for this machine (first use only, about 20 s)")
+        progress.say("compiling the filters for this machine (first use only, about 25 s)")
 
 
 def compare(args):

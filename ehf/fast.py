@@ -107,7 +107,7 @@ def compiled_before():
 CACHE_DIR = cache_dir()
 if CACHE_DIR is None:
     print("ehf: note: no writable cache directory (set EHF_CACHE_DIR); the compiled filters "
-          "compile in every process (about 20 s)", file=sys.stderr)
+          "compile in every process (about 25 s)", file=sys.stderr)
 
 
 def _jit(fn):
