@@ -87,7 +87,7 @@ def test_without_a_writable_cache_the_compiled_engine_runs_uncached_with_a_notic
     out = run([sys.executable, "-c", code], cwd=tmp_path, env=env)
     assert out.stdout.strip() == "cache None (61, 6)"
     assert out.stderr.strip() == ("ehf: note: no writable cache directory (set EHF_CACHE_DIR); "
-                                  "the compiled filters compile in every process (about 20 s)")
+                                  "the compiled filters compile in every process (about 25 s)")
 
 
 def test_python_m_ehf_names_itself_in_its_usage(tmp_path):
