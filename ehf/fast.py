@@ -293,26 +293,43 @@ def run(model, parameters, state, Y, U, S, DT, q_scale=None, substeps=None, gap_
              p.gamma,
              np.ascontiguousarray(p.S_bar), p.s_scalar, p.policy_code, p.margin,
              p.G == "M", p.eta, p.xi, p.gate)
-    for start in range(0, N, CHUNK):
-        if progress is not None:
-            progress(start, N)
-        sl = slice(start, min(N, start + CHUNK))
+
+    def chunk(sl):
         _record_loop(KINEMATICS[model.kinematics], DSS[model.dss], model.omega0, Y[sl], U[sl],
                      S[sl], DT[sl], QS[sl], NSUB[sl], GQ[sl], *setup, x, P, Pbar, lam,
-                     state.k + start,
+                     state.k + sl.start,
                      out.x[sl], out.P_diag[sl], out.eq15_min_eig[sl], out.gamma_max[sl],
                      out.gamma_used[sl], out.feasible[sl], out.innovation[sl],
                      out.rejected[sl], out.x_prior[sl], info)
         if int(info[0]) != OK:
             k = int(info[1])
-            try:
-                recursion.raise_failure(int(info[0]), k, int(info[2]), info[3], p.gamma, info[4])
-            except FilterError as exc:
-                exc.partial = out.head(k - state.k)
-                raise
+            raise_with_partial(lambda: recursion.raise_failure(
+                int(info[0]), k, int(info[2]), info[3], p.gamma, info[4]), out, k - state.k)
+
+    in_chunks(N, chunk, progress)
+    return out, recursion.State(x=x, P=P, Pbar=Pbar, lam=lam, k=state.k + N)
+
+
+def in_chunks(N, run_chunk, progress=None):
+    """``run_chunk(sl)`` on consecutive slices of at most :data:`CHUNK` of ``N`` steps, with
+    ``progress(k, N)`` before each and at the end: how the compiled loops of this module,
+    :mod:`ehf.ukf` and :mod:`ehf.mekf` are driven."""
+    for start in range(0, N, CHUNK):
+        if progress is not None:
+            progress(start, N)
+        run_chunk(slice(start, min(N, start + CHUNK)))
     if progress is not None:
         progress(N, N)
-    return out, recursion.State(x=x, P=P, Pbar=Pbar, lam=lam, k=state.k + N)
+
+
+def raise_with_partial(fail, out, done):
+    """Call ``fail()``, which raises a :class:`~ehf.recursion.FilterError`, and attach to it
+    what the run recorded before it stopped: ``out.head(done)``."""
+    try:
+        fail()
+    except FilterError as exc:
+        exc.partial = out.head(done)
+        raise
 
 
 @_jit

@@ -433,23 +433,17 @@ def run(parameters, state, ys, us, dts, ss, omega0=OMEGA0, q_scale=None, substep
         gate, Y, U, DT, S = (float(parameters.gate), np.ascontiguousarray(ys),
                              np.ascontiguousarray(us), np.ascontiguousarray(dts),
                              np.ascontiguousarray(ss))
-        chunk = 4096
-        for start in range(0, N, chunk):
-            if progress is not None:
-                progress(start, N)
-            sl = slice(start, min(N, start + chunk))
+        from . import fast
+
+        def chunk(sl):
             loop(Y[sl], U[sl], DT[sl], S[sl], q_scale[sl], substeps[sl], gap_q[sl], Q, Q_gap, R,
                  gate, float(omega0), q, b, P, out.x[sl], out.P_diag[sl], out.innovation[sl],
                  out.rejected[sl], out.x_prior[sl], info)
             if info[0] != OK:
-                k = state.k + start + int(info[1])
-                try:
-                    _raise(int(info[0]), k)
-                except FilterError as exc:
-                    exc.partial = out.head(k - state.k)
-                    raise
-        if progress is not None:
-            progress(N, N)
+                k = state.k + sl.start + int(info[1])
+                fast.raise_with_partial(lambda: _raise(int(info[0]), k), out, k - state.k)
+
+        fast.in_chunks(N, chunk, progress)
         return out, MekfState(q=q, b=b, P=P, k=state.k + N)
     elif engine != "numpy":
         raise ValueError(f"engine must be 'numpy' or 'numba', got {engine!r}")

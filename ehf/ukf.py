@@ -632,25 +632,18 @@ def _run_compiled(model, parameters, weights, state, ys, f_args, h_args, q_scale
     x, P = np.array(state.x, dtype=float), np.array(state.P, dtype=float)
     info = np.zeros(2, dtype=np.int64)
     W = weights
-    chunk = fast.CHUNK
-    for start in range(0, N, chunk):
-        if progress is not None:
-            progress(start, N)
-        sl = slice(start, min(N, start + chunk))
+
+    def chunk(sl):
         loop(fast.KINEMATICS[model.kinematics], fast.DSS[model.dss], float(model.omega0),
              ys[sl], U[sl], DT[sl], S[sl], q_scale[sl], substeps[sl], gap_q[sl],
              np.ascontiguousarray(parameters.Q), Q_gap, np.ascontiguousarray(parameters.R),
              float(parameters.gate), W.Wm, W.Wc, W.c, x, P, out.x[sl], out.P_diag[sl],
              out.innovation[sl], out.rejected[sl], out.x_prior[sl], info)
         if info[0] != OK:
-            k = state.k + start + int(info[1])
-            try:
-                _raise(int(info[0]), k)
-            except FilterError as exc:
-                exc.partial = out.head(k - state.k)
-                raise
-    if progress is not None:
-        progress(N, N)
+            k = state.k + sl.start + int(info[1])
+            fast.raise_with_partial(lambda: _raise(int(info[0]), k), out, k - state.k)
+
+    fast.in_chunks(N, chunk, progress)
     return out, State(x=x, P=P, Pbar=state.Pbar, lam=state.lam, k=state.k + N)
 
 
