@@ -156,9 +156,10 @@ _h_p, _H_p, _hH_p = (_jit(getattr(gen, n)) for n in ("h_printed", "H_printed", "
 
 @_jit
 def _model(kin, dss, second, x, u, dt, omega0, s, fv, Ff, fHf, hv, Hf, hHf):
-    """Evaluate f, F, h, H (and their Hessians when ``second``) of the chosen variant."""
-    Ff[:] = 0.0
-    Hf[:] = 0.0
+    """Evaluate f, F, h, H (and their Hessians when ``second``) of the chosen variant.
+
+    The generated functions write every structurally non-zero entry, with no branches, so
+    a caller zeroes the matrices once, when it makes them, not at every step."""
     if kin == 0:
         _f_d(x, u, dt, omega0, fv)
         _F_d(x, u, dt, omega0, Ff)
@@ -172,8 +173,6 @@ def _model(kin, dss, second, x, u, dt, omega0, s, fv, Ff, fHf, hv, Hf, hHf):
         _h_p(x, s, hv)
         _H_p(x, s, Hf)
     if second:
-        fHf[:] = 0.0
-        hHf[:] = 0.0
         if kin == 0:
             _fH_d(x, u, dt, omega0, fHf)
         else:
@@ -218,18 +217,21 @@ def _record_loop(kin, dss, omega0, Y, U, S, DT, QS, NSUB, GQ, Q, Q_gap, R, hinf,
                                                               gamma_max)
                 return
             if i == 0:
-                out_xp[j] = x
-                out_x[j] = ws.x_post
                 for a in range(n):
+                    out_xp[j, a] = x[a]
+                    out_x[j, a] = ws.x_post[a]
                     out_Pd[j, a] = ws.PM_inv[a, a]
                 out_min[j], out_gmax[j], out_gused[j], out_feas[j] = (min_eig, gamma_max, g,
                                                                       feasible)
-                out_inn[j] = ws.y_full
-                out_rej[j] = ws.rejected
-            x[:] = ws.x_next
-            P[:] = ws.P_next
-            Pbar[:] = ws.Pbar_next
-            lam[:] = ws.lam_next
+                for a in range(m):
+                    out_inn[j, a] = ws.y_full[a]
+                    out_rej[j, a] = ws.rejected[a]
+            for a in range(n):                 # the next state (loops: cheaper than slices)
+                x[a] = ws.x_next[a]
+                lam[a] = ws.lam_next[a]
+                for b in range(n):
+                    P[a, b] = ws.P_next[a, b]
+                    Pbar[a, b] = ws.Pbar_next[a, b]
     info[0], info[1] = OK, k0 + Y.shape[0]
 
 

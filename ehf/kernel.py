@@ -584,8 +584,10 @@ def step(ws, x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma
             return NOT_PD, 4, min_eig, gamma_max, g, feasible
         quadratic_error(eta, Pbar, P, lam, Pl, Pbar_next)                      # (14)
     else:
-        lam_next[:] = lam
-        Pbar_next[:] = Pbar
+        for i in range(n):
+            lam_next[i] = lam[i]
+            for j in range(n):
+                Pbar_next[i, j] = Pbar[i, j]
     predicted_matrix(F, PM_inv, Q, T, P_next)                                  # (12)
 
     if not (finite_vector(x_next) and finite_matrix(P_next) and finite_matrix(Pbar_next)
