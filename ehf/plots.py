@@ -67,7 +67,8 @@ def _limit(ax, lo, hi, unit, curves):
 
 
 def offscale_notes(lo, hi, unit, curves):
-    """One note per curve that leaves ``[lo, hi]``: "SOEHF off scale: up to 4e+03 deg/h".
+    """One note per value at which curves leave ``[lo, hi]``: "SOEHF off scale: up to 4e+03
+    deg/h"; curves that leave it at the same value (to 3 digits) share a note.
 
     Parameters
     ----------
@@ -75,14 +76,14 @@ def offscale_notes(lo, hi, unit, curves):
     unit : str
     curves : iterable of (filter name, values)
     """
-    notes = []
+    worst = {}
     for name, values in curves:
         values = np.asarray(values, dtype=float)
         values = values[np.isfinite(values)]
         if values.size and (values.max() > hi or values.min() < lo):
-            worst = values[np.argmax(np.abs(values))]
-            notes.append(f"{LABELS[name]} off scale: up to {worst:.3g} {unit}")
-    return notes
+            worst.setdefault(f"{values[np.argmax(np.abs(values))]:.3g}", []).append(LABELS[name])
+    return [f"{', '.join(names)} off scale: up to {value} {unit}"
+            for value, names in worst.items()]
 
 
 def _reference(estimates):

@@ -73,3 +73,12 @@ def test_a_filter_that_stopped_is_drawn_up_to_its_stop(record):
 def test_the_bias_P_unit_is_deg_per_hour_squared(wild):
     fig = plots.P_diagonal(wild, ("eps_x",))
     assert fig.axes[0].get_ylabel() == "[(deg/h)$^2$]"
+
+
+def test_curves_off_scale_at_the_same_value_share_one_note():
+    from ehf.plots import offscale_notes
+    up = np.array([0.0, 5.0])
+    notes = offscale_notes(-1.0, 1.0, "deg", [("ekf", up), ("ehf", up), ("soehf", 2 * up)])
+    assert notes == ["EKF, EHF (1st order) off scale: up to 5 deg",
+                     "SOEHF (2nd order) off scale: up to 10 deg"]
+    assert offscale_notes(-1.0, 1.0, "deg", [("ekf", up / 10)]) == []
