@@ -537,6 +537,8 @@ def step(ws, x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma
     if not hinf:                                                               # the EKF
         if not factor(P, n, L):
             return NOT_PD, 0, nan, nan, 0.0, False
+        # E holds H P H^T + R and R_inv its inverse here: the buffers of the H-infinity rungs
+        # that this rung does not use
         if not covariance_form(P, q, H_k, R_k, T, E, L, L_inv, R_inv, K, PM_inv):
             return NOT_PD, 3, nan, nan, 0.0, False
         min_eig, gamma_max, g, feasible = nan, nan, 0.0, True
