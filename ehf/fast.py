@@ -17,6 +17,7 @@ writable first. Where none is, the kernels compile in every process, with a noti
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import sys
@@ -110,14 +111,17 @@ if CACHE_DIR is None:
           "compile in every process (about 25 s)", file=sys.stderr)
 
 
-def _jit(fn):
-    """``numba.njit`` with the cache in :data:`CACHE_DIR` (none where it is None)."""
+def _jit(fn, nrt=True):
+    """``numba.njit`` with the cache in :data:`CACHE_DIR` (none where it is None).
+
+    ``nrt=False`` compiles without reference counting, for functions that only fill
+    buffers they are given (:data:`ehf.kernel.jitable` says why)."""
     if CACHE_DIR is None:
-        return numba.njit(cache=False, nogil=True)(fn)
+        return numba.njit(cache=False, nogil=True, _nrt=nrt)(fn)
     saved = numba.config.CACHE_DIR
     numba.config.CACHE_DIR = str(CACHE_DIR)    # read once, when the dispatcher is made
     try:
-        return numba.njit(cache=True, nogil=True)(fn)
+        return numba.njit(cache=True, nogil=True, _nrt=nrt)(fn)
     finally:
         numba.config.CACHE_DIR = saved
 
@@ -145,16 +149,23 @@ for _kernel in recursion.KERNELS:
 
 # The model functions, compiled, and one dispatcher per role that picks the variant by an
 # integer code. The loop calls these globals rather than taking functions as arguments,
-# which would defeat numba's on-disk cache.
+# which would defeat numba's on-disk cache. They are compiled without reference counting,
+# like the step (ehf.kernel.jitable), and return their output array: so only functions
+# compiled the same way may call them (a caller that counts references would release the
+# returned array once too often and corrupt the heap).
 KINEMATICS = {"derived": 0, "printed": 1}
 DSS = {"corrected": 0, "printed": 1}
-_f_d, _F_d, _fH_d = (_jit(getattr(gen, n)) for n in ("f_derived", "F_derived", "f_hessians_derived"))
-_f_p, _F_p, _fH_p = (_jit(getattr(gen, n)) for n in ("f_printed", "F_printed", "f_hessians_printed"))
-_h_c, _H_c, _hH_c = (_jit(getattr(gen, n)) for n in ("h_corrected", "H_corrected", "h_hessians_corrected"))
-_h_p, _H_p, _hH_p = (_jit(getattr(gen, n)) for n in ("h_printed", "H_printed", "h_hessians_printed"))
+_f_d, _F_d, _fH_d = (_jit(getattr(gen, n), nrt=False)
+                    for n in ("f_derived", "F_derived", "f_hessians_derived"))
+_f_p, _F_p, _fH_p = (_jit(getattr(gen, n), nrt=False)
+                    for n in ("f_printed", "F_printed", "f_hessians_printed"))
+_h_c, _H_c, _hH_c = (_jit(getattr(gen, n), nrt=False)
+                    for n in ("h_corrected", "H_corrected", "h_hessians_corrected"))
+_h_p, _H_p, _hH_p = (_jit(getattr(gen, n), nrt=False)
+                    for n in ("h_printed", "H_printed", "h_hessians_printed"))
 
 
-@_jit
+@functools.partial(_jit, nrt=False)
 def _model(kin, dss, second, x, u, dt, omega0, s, fv, Ff, fHf, hv, Hf, hHf):
     """Evaluate f, F, h, H (and their Hessians when ``second``) of the chosen variant.
 
@@ -334,11 +345,11 @@ def raise_with_partial(fail, out, done):
         raise
 
 
-@_jit
-def _residual_loop(kin, dss, omega0, X, Y, U, S, DT, out_w, out_v):
-    """``w_k = x_k+1 - f(x_k, u_k)`` and ``v_k = y_k - h(x_k)`` along the states X."""
+@functools.partial(_jit, nrt=False)
+def _residual_loop(kin, dss, omega0, X, Y, U, S, DT, out_w, out_v, fv, hv):
+    """``w_k = x_k+1 - f(x_k, u_k)`` and ``v_k = y_k - h(x_k)`` along the states X
+    (``fv``, ``hv``: scratch of n and m)."""
     n, m = N_X, N_Y
-    fv, hv = np.empty(n), np.empty(m)
     for j in range(X.shape[0]):
         if kin == 0:
             _f_d(X[j], U[j], DT[j], omega0, fv)
@@ -348,11 +359,11 @@ def _residual_loop(kin, dss, omega0, X, Y, U, S, DT, out_w, out_v):
             _h_c(X[j], S[j], hv)
         else:
             _h_p(X[j], S[j], hv)
-        if j + 1 < X.shape[0]:
-            out_w[j] = X[j + 1] - fv
-        else:
-            out_w[j] = 0.0              # w_N-1 reaches no estimation error
-        out_v[j] = Y[j] - hv
+        for a in range(n):
+            # w_N-1 reaches no estimation error
+            out_w[j, a] = X[j + 1, a] - fv[a] if j + 1 < X.shape[0] else 0.0
+        for r in range(m):
+            out_v[j, r] = Y[j, r] - hv[r]
 
 
 def disturbances(model, truth, Y, U, S, DT):
@@ -365,5 +376,5 @@ def disturbances(model, truth, Y, U, S, DT):
     X, Y, U, S, DT = (np.ascontiguousarray(a, dtype=float) for a in (truth, Y, U, S, DT))
     w, v = np.empty_like(X), np.empty_like(Y)
     _residual_loop(KINEMATICS[model.kinematics], DSS[model.dss], model.omega0, X, Y, U, S, DT,
-                   w, v)
+                   w, v, np.empty(N_X), np.empty(N_Y))
     return w, v

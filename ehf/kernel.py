@@ -31,7 +31,13 @@ from numba.extending import register_jitable
 from .cbers2 import N_X, N_Y
 from .recursion import (BOUND, EQ15_FAILED, GUARD, GUARDED, NON_FINITE, NOT_PD, OK, RAISE)
 
-jitable = register_jitable(nogil=True)
+#: How the step's functions are compiled: without numba's reference counting (``_nrt=False``).
+#: They only index buffers made by :func:`workspace` and the caller, so they need none, and
+#: the counting cost more than the arithmetic: an atomic increment and decrement for every
+#: array a function touches, half of an EKF step here (1.7 us with it, 0.85 us without).
+#: Such a function must not return an array to a caller that counts references (that
+#: caller would release a reference it was never given); none here returns one.
+jitable = register_jitable(nogil=True, _nrt=False)
 
 #: Laguerre iterations :func:`smallest_eigenvalue` makes before it asks LAPACK (3 to 5 do
 #: on the shipped records).
@@ -44,11 +50,11 @@ Workspace = namedtuple("Workspace", [
     "H_k", "R_k", "R_inv", "L", "L_inv",              # rows of H and R in use; factors
     "P_inv", "A", "A_factor_inv", "E", "PM_inv",            # Eqs. 10, 12, 15
     "HtRinv", "K", "Ky", "x_post", "x_next", "T", "P_next",  # Eqs. 10-12
-    "M", "FFt", "rhs", "lam_next", "Pl", "Pbar_next",        # Eqs. 13-14
+    "r", "FFt", "rhs", "lam_next", "Pl", "Pbar_next",        # Eqs. 13-14
     "W", "d", "c", "w"])                             # Eq. 15's eigenvalue; scratch
 
 
-@jitable
+@register_jitable(nogil=True, _nrt=True)  # allocates: with reference counting
 def workspace():
     """The buffers of :func:`step` for n = 6 states and m = 4 measurements."""
     n, m = N_X, N_Y
@@ -60,7 +66,7 @@ def workspace():
         np.zeros((n, n)),
         np.zeros((n, m)), np.zeros((n, m)), np.zeros(n), np.zeros(n), np.zeros(n),
         np.zeros((n, n)), np.zeros((n, n)),
-        np.zeros((n, n)), np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros(n),
+        np.zeros(m), np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros(n),
         np.zeros((n, n)),
         np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros(n))
 
@@ -272,6 +278,12 @@ def smallest_eigenvalue(A, start, T, d, c):
         previous = abs(step)
         if previous <= 1e-13 * abs(x):
             return x
+    return lapack_smallest(A)
+
+
+@register_jitable(nogil=True, _nrt=True)  # LAPACK allocates: with reference counting
+def lapack_smallest(A):
+    """``lambda_min`` of the symmetric ``A`` by LAPACK: :func:`smallest_eigenvalue`'s fallback."""
     return np.linalg.eigvalsh(A)[0]
 
 
@@ -373,6 +385,18 @@ def covariance_form(P, q, H_k, R_k, T, S, L, L_inv, S_inv, K, PM_inv):
 
 
 @jitable
+def information_factor(A, L, A_factor_inv):
+    """``A_factor_inv = L^-1`` of ``A = L L^T``: OK, NOT_PD (no factor; detail 1) or
+    NON_FINITE (the inverse overflowed; detail 0), the checks of :func:`ehf.recursion.step`."""
+    if not factor(A, N_X, L):
+        return NOT_PD
+    tril_inverse(L, N_X, A_factor_inv)
+    if not finite_matrix(A_factor_inv):
+        return NON_FINITE
+    return OK
+
+
+@jitable
 def eq15_check(A, A_factor_inv, gamma, S_bar, s_scalar, W, T, d, c):
     """Eq. 15: smallest eigenvalue of ``A - gamma S_bar`` and the largest feasible gamma,
     by :func:`smallest_eigenvalue`. :func:`ehf.recursion.eq15_check`."""
@@ -448,41 +472,38 @@ def predicted_matrix(F, PM_inv, Q, T, P_next):
 
 
 @jitable
-def multiplier(F, P, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res, q, T, M, w, rhs, FFt,
+def multiplier(F, P, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res, q, Pl, r, w, rhs, FFt,
                L, lam_next):
     """Eq. 13: ``lam_k+1 = (F F^T + xi I)^-1 F (G_k lam_k - H_k^T R^-1 y~_k)``, with
     ``G_k = M_k = I - g S_bar P + H^T R^-1 H P`` or I; False where ``F F^T + xi I`` has no
-    Cholesky factor. :func:`ehf.recursion.multiplier`."""
+    Cholesky factor. :func:`ehf.recursion.multiplier`.
+
+    ``M_k lam_k`` is had from vectors, as ``lam + H^T R^-1 (H (P lam)) - g S_bar (P lam)``:
+    the matrix ``M_k`` is never formed (``Pl`` and ``r`` are scratch)."""
     n = N_X
+    for b in range(q):                       # r = H P lam - y~ (G = M), or -y~
+        r[b] = -y_res[b]
     if G_is_M:
-        for i in range(n):                   # T = H^T R^-1 H_k
-            for j in range(n):
-                v = 0.0
-                for b in range(q):
-                    v += HtRinv[i, b] * H_k[b, j]
-                T[i, j] = v
-        for i in range(n):                   # M = I - g S_bar P + T P
-            for j in range(n):
-                v = 1.0 if i == j else 0.0
-                s = 0.0
-                t = 0.0
-                for c in range(n):
-                    s += S_bar[i, c] * P[c, j]
-                    t += T[i, c] * P[c, j]
-                M[i, j] = v - g * s + t
-        for i in range(n):                   # w = G lam - H^T R^-1 y~
+        for i in range(n):
             v = 0.0
             for j in range(n):
-                v += M[i, j] * lam[j]
-            w[i] = v
-    else:
-        for i in range(n):
-            w[i] = lam[i]
-    for i in range(n):
-        v = 0.0
+                v += P[i, j] * lam[j]
+            Pl[i] = v
         for b in range(q):
-            v += HtRinv[i, b] * y_res[b]
-        w[i] -= v
+            v = 0.0
+            for j in range(n):
+                v += H_k[b, j] * Pl[j]
+            r[b] += v
+    for i in range(n):                       # w = G lam - H^T R^-1 y~
+        v = lam[i]
+        for b in range(q):
+            v += HtRinv[i, b] * r[b]
+        if G_is_M:
+            s = 0.0
+            for j in range(n):
+                s += S_bar[i, j] * Pl[j]
+            v -= g * s
+        w[i] = v
     for i in range(n):                       # rhs = F w
         v = 0.0
         for j in range(n):
@@ -531,7 +552,7 @@ def step(ws, x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma
     n, m = N_X, N_Y
     nan = np.nan
     (rows, y_res, y_full, rejected, H_k, R_k, R_inv, L, L_inv, P_inv, A, A_factor_inv, E,
-     PM_inv, HtRinv, K, Ky, x_post, x_next, T, P_next, M, FFt, rhs, lam_next, Pl,
+     PM_inv, HtRinv, K, Ky, x_post, x_next, T, P_next, r, FFt, rhs, lam_next, Pl,
      Pbar_next, W, d, c, w) = ws
     q = select_rows(y, hx, H, hH, R, P, Pbar, second, gate, rows, y_res, rejected, H_k, R_k)
     if not hinf:                                                               # the EKF
@@ -551,11 +572,15 @@ def step(ws, x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma
             return NOT_PD, 0, nan, nan, 0.0, False
         invert_factor(L, n, L_inv, P_inv)
         information(P_inv, H_k, R_inv, q, HtRinv, A)
-        if not factor(A, n, L):
-            return NOT_PD, 1, nan, nan, 0.0, False
-        tril_inverse(L, n, A_factor_inv)
-        if not finite_matrix(A_factor_inv):
-            return NON_FINITE, 0, nan, nan, 0.0, False
+        # A's factor is made only where it is used. With S_bar = s I, Eq. 15 needs none,
+        # and where a g > 0 is used, the factor of E = A - g S_bar proves A positive
+        # definite (A = E + g S_bar); only where it is not had is A factored, to use A^-1
+        # or to report, as ehf.recursion.step does, which matrix has no factor.
+        later = s_scalar > 0.0
+        if not later:
+            status = information_factor(A, L, A_factor_inv)
+            if status != OK:
+                return status, int(status == NOT_PD), nan, nan, 0.0, False
         min_eig, gamma_max = eq15_check(A, A_factor_inv, gamma, S_bar, s_scalar,
                                         W, T, d, c)                           # (15)
         feasible = min_eig > 0.0
@@ -565,13 +590,21 @@ def step(ws, x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma
                 g = 0.0
         elif not feasible:
             if policy == RAISE:
+                if later:
+                    status = information_factor(A, L, A_factor_inv)
+                    if status != OK:
+                        return status, int(status == NOT_PD), nan, nan, 0.0, False
                 return EQ15_FAILED, 0, min_eig, gamma_max, gamma, False
             g = margin * gamma_max if policy == BOUND else 0.0
-        if g != 0.0:
-            if not shifted_factor_exists(A, g, S_bar, E):
-                return NOT_PD, 2, min_eig, gamma_max, g, feasible
+        if g > 0.0 and shifted_factor_exists(A, g, S_bar, E):
             invert_factor(E, n, L_inv, PM_inv)                                 # P_k M_k^-1
         else:
+            if later:
+                status = information_factor(A, L, A_factor_inv)
+                if status != OK:
+                    return status, int(status == NOT_PD), nan, nan, 0.0, False
+            if g != 0.0:
+                return NOT_PD, 2, min_eig, gamma_max, g, feasible
             spd_inverse_from_factor(A_factor_inv, n, PM_inv)                   # E = A
         for i in range(n):                                                     # (10)
             for b in range(q):
@@ -582,7 +615,7 @@ def step(ws, x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma
     predicted_state(x, fx, F, fH, Pbar, K, y_res, q, second, Ky, x_post, x_next)  # (11)
     if second:
         if not multiplier(F, P, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res, q,
-                          T, M, w, rhs, FFt, L, lam_next):                     # (13)
+                          Pl, r, w, rhs, FFt, L, lam_next):                     # (13)
             return NOT_PD, 4, min_eig, gamma_max, g, feasible
         quadratic_error(eta, Pbar, P, lam, Pl, Pbar_next)                      # (14)
     else:
