@@ -9,13 +9,17 @@ known when compiled, into buffers made once per record (:func:`workspace`).
 
 Each function names the function of :mod:`ehf.recursion` it computes, and the equation.
 ``tests/test_kernel.py`` holds each equal to that function on random inputs, and
-``tests/test_fast.py`` holds whole runs equal to the reference engine. Two things are
-computed another way, to the same values:
+``tests/test_fast.py`` holds whole runs equal to the reference engine. Some things are
+computed another way, to the same values (to rounding):
 
 * Eq. 15's smallest eigenvalue, which :func:`smallest_eigenvalue` finds without solving an
   eigenvalue problem (LAPACK's call through numba costs more than the rest of the step);
 * the EKF's ``P M^-1`` and ``K`` (gamma = 0), by the matrix inversion lemma
-  (:func:`covariance_form`): one q x q factor instead of two 6 x 6 ones.
+  (:func:`covariance_form`): one q x q factor instead of two 6 x 6 ones;
+* Eq. 13's ``M_k lam_k`` from products with vectors (:func:`multiplier`), never forming
+  ``M_k``;
+* the H-infinity rungs factor ``A_k`` only where the factor is used or a failure must be
+  named (:func:`step`).
 
 Everything here is compiled by :mod:`ehf.fast` (``register_jitable``); it is not meant to
 be called from Python.
