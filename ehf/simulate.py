@@ -112,7 +112,17 @@ def sun_direction_eci(jd):
     g = np.deg2rad(357.528 + 0.9856003 * n)
     lam = L + np.deg2rad(1.915) * np.sin(g) + np.deg2rad(0.020) * np.sin(2 * g)
     eps = np.deg2rad(23.439 - 4e-7 * n)
-    return np.stack([np.cos(lam), np.cos(eps) * np.sin(lam), np.sin(eps) * np.sin(lam)], axis=-1)
+    sin_lam = np.sin(lam)
+    return np.stack([np.cos(lam), np.cos(eps) * sin_lam, np.sin(eps) * sin_lam], axis=-1)
+
+
+def _node_and_inclination(sc):
+    """Right ascension of the ascending node at t = 0 and the inclination, rad."""
+    sun0 = sun_direction_eci(sc.epoch_jd)
+    ra_sun = math.atan2(sun0[1], sun0[0])
+    # Local mean time at the ascending node is ltdn + 12 h; 15 deg of right ascension per hour.
+    raan = ra_sun + ((sc.ltdn_hours + 12.0) - 12.0) * 15 * DEG
+    return raan, sc.inclination * DEG
 
 
 def orbit(sc, t):
@@ -125,43 +135,80 @@ def orbit(sc, t):
     r : ndarray, (N, 3)
         Position, km.
     w_oi : ndarray, (N, 3)
-        Angular rate of the orbital frame w.r.t. inertial space, in the orbital frame, rad/s.
+        Angular rate of the orbital frame w.r.t. inertial space, in the orbital frame, rad/s
+        (:func:`orbit_rate`).
     """
-    sun0 = sun_direction_eci(sc.epoch_jd)
-    ra_sun = math.atan2(sun0[1], sun0[0])
-    # Local mean time at the ascending node is ltdn + 12 h; 15 deg of right ascension per hour.
-    raan = ra_sun + ((sc.ltdn_hours + 12.0) - 12.0) * 15 * DEG
-    inc = sc.inclination * DEG
+    t = np.asarray(t, dtype=float)
+    raan, inc = _node_and_inclination(sc)
     u = sc.arg_latitude0 * DEG + OMEGA0 * t
     Om = raan + OMEGA_SUN_SYNC * t
-    P = np.stack([np.cos(Om), np.sin(Om), np.zeros_like(t)], axis=-1)
-    Q = np.stack([-math.cos(inc) * np.sin(Om), math.cos(inc) * np.cos(Om),
-                  np.full_like(t, math.sin(inc))], axis=-1)
-    n = np.cross(P, Q)
-    r_hat = np.cos(u)[:, None] * P + np.sin(u)[:, None] * Q
-    v_hat = -np.sin(u)[:, None] * P + np.cos(u)[:, None] * Q
-    axes = np.stack([v_hat, -n, -r_hat], axis=1)
-    w_eci = OMEGA0 * n + OMEGA_SUN_SYNC * np.array([0.0, 0.0, 1.0])
-    return axes, SEMI_MAJOR_AXIS * r_hat, np.einsum("nij,nj->ni", axes, w_eci)
+    cos_u, sin_u, cos_Om, sin_Om = np.cos(u), np.sin(u), np.cos(Om), np.sin(Om)
+    # P points to the ascending node, Q is 90 deg along the orbit, n = P x Q the orbit normal.
+    P = (cos_Om, sin_Om, 0.0)
+    Q = (-math.cos(inc) * sin_Om, math.cos(inc) * cos_Om, math.sin(inc))
+    n = (math.sin(inc) * sin_Om, -math.sin(inc) * cos_Om, math.cos(inc))
+    axes = np.empty(np.shape(t) + (3, 3))
+    for i in range(3):
+        r_hat = cos_u * P[i] + sin_u * Q[i]
+        axes[..., 0, i] = -sin_u * P[i] + cos_u * Q[i]       # x_o: along the velocity
+        axes[..., 1, i] = -n[i]                              # y_o: minus the orbit normal
+        axes[..., 2, i] = -r_hat                             # z_o: nadir
+    return axes, -SEMI_MAJOR_AXIS * axes[..., 2, :], _frame_rate(inc, cos_u, sin_u)
+
+
+def orbit_rate(sc, t):
+    """Angular rate of the orbital frame w.r.t. inertial space, in the orbital frame, rad/s, (N, 3).
+
+    The frame turns at ``OMEGA0`` about the orbit normal ``n`` and the orbit plane precesses at
+    ``OMEGA_SUN_SYNC`` about the celestial pole ``z``: ``w = OMEGA0 n + OMEGA_SUN_SYNC z``. In
+    the orbital axes (``x_o`` along the velocity, ``y_o = -n``, ``z_o`` nadir), with ``u`` the
+    argument of latitude and ``i`` the inclination, ``z = (sin i cos u, -cos i, -sin i sin u)``.
+    """
+    _, inc = _node_and_inclination(sc)
+    u = sc.arg_latitude0 * DEG + OMEGA0 * np.asarray(t, dtype=float)
+    return _frame_rate(inc, np.cos(u), np.sin(u))
+
+
+def _frame_rate(inc, cos_u, sin_u):
+    w = np.empty(np.shape(cos_u) + (3,))
+    w[..., 0] = OMEGA_SUN_SYNC * math.sin(inc) * cos_u
+    w[..., 1] = -OMEGA0 - OMEGA_SUN_SYNC * math.cos(inc)
+    w[..., 2] = -OMEGA_SUN_SYNC * math.sin(inc) * sin_u
+    return w
+
+
+def _matvec(M, v):
+    """``M_k v_k`` for stacks of 3x3 matrices (N, 3, 3) and vectors (N, 3) -> (N, 3).
+
+    Written out over the three columns: for an inner dimension of 3 this is several times
+    faster than ``einsum`` or a batched ``matmul``.
+    """
+    return M[..., 0] * v[..., None, 0] + M[..., 1] * v[..., None, 1] + M[..., 2] * v[..., None, 2]
 
 
 def dcm(phi, theta, psi):
     """Exact 3-2-1 matrices ``R1(phi) R2(theta) R3(psi)``, angles in rad -> (N, 3, 3)."""
     cf, sf, ct, st, cp, sp = (np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta),
                               np.cos(psi), np.sin(psi))
-    return np.stack([
-        np.stack([ct * cp, ct * sp, -st], -1),
-        np.stack([sf * st * cp - cf * sp, sf * st * sp + cf * cp, sf * ct], -1),
-        np.stack([cf * st * cp + sf * sp, cf * st * sp - sf * cp, cf * ct], -1)], -2)
+    C = np.empty(np.broadcast(cf, ct, cp).shape + (3, 3))
+    C[..., 0, 0], C[..., 0, 1], C[..., 0, 2] = ct * cp, ct * sp, -st
+    C[..., 1, 0], C[..., 1, 1], C[..., 1, 2] = (sf * st * cp - cf * sp, sf * st * sp + cf * cp,
+                                                sf * ct)
+    C[..., 2, 0], C[..., 2, 1], C[..., 2, 2] = (cf * st * cp + sf * sp, cf * st * sp - sf * cp,
+                                                cf * ct)
+    return C
 
 
 def body_rate_from_euler(angles, rates):
     """Exact 3-2-1 kinematics: body rate relative to the orbital frame from Euler rates (rad, rad/s)."""
     phi, theta = angles[:, 0], angles[:, 1]
     pd, td, sd = rates[:, 0], rates[:, 1], rates[:, 2]
-    return np.stack([pd - np.sin(theta) * sd,
-                     np.cos(phi) * td + np.sin(phi) * np.cos(theta) * sd,
-                     -np.sin(phi) * td + np.cos(phi) * np.cos(theta) * sd], -1)
+    cf, sf, st, ct = np.cos(phi), np.sin(phi), np.sin(theta), np.cos(theta)
+    w = np.empty(np.shape(angles))
+    w[:, 0] = pd - st * sd
+    w[:, 1] = cf * td + sf * ct * sd
+    w[:, 2] = -sf * td + cf * ct * sd
+    return w
 
 
 def _small_rotation(angles_deg):
@@ -169,33 +216,64 @@ def _small_rotation(angles_deg):
     return dcm(a[None, 0], a[None, 1], a[None, 2])[0]
 
 
-def _attitude(sc, rng, t):
-    """Slow geo-pointing residual and its exact time derivative (deg, deg/s), (N, 3) each."""
+def _attitude(sc, rng, t, dt):
+    """Slow geo-pointing residual (deg) at the samples ``t = k dt``, and its angles and exact
+    time derivative (deg, deg/s) at the middle of each interval, ``t + dt / 2``: (N, 3) each."""
     offset = (rng.normal(0.0, sc.attitude_offset_sigma, 3) if sc.attitude_offset is None
               else np.asarray(sc.attitude_offset, dtype=float))
     amp = rng.uniform(*sc.attitude_amplitude, (3, 3))
     period = rng.uniform(*sc.attitude_period, (3, 3))
     phase = rng.uniform(0, 2 * np.pi, (3, 3))
-    arg = 2 * np.pi * t[:, None, None] / period + phase
-    angles = offset + np.sum(amp * np.sin(arg), axis=-1)
-    rates = np.sum(amp * 2 * np.pi / period * np.cos(arg), axis=-1)
+    # Angle i is offset_i + sum_j amp_ij sin(omega_ij t + phase_ij); its rate is the sum of
+    # amp_ij omega_ij cos(...) = amp_ij omega_ij sin(... + pi / 2).
+    omega = 2 * np.pi / period
+    phase_m = phase + 0.5 * dt * omega
+    angles = offset + _sinusoids(len(t), dt, amp, omega, phase)
+    angles_m = offset + _sinusoids(len(t), dt, amp, omega, phase_m)
+    rates_m = _sinusoids(len(t), dt, amp * omega, omega, phase_m + 0.5 * np.pi)
     if sc.slew is not None:
         start, length, change = sc.slew
         if not length > 0:
             raise ValueError(f"a slew needs a length > 0 s, got {length}")
-        tau = np.clip((t - start) / length, 0.0, 1.0)
-        inside = (t > start) & (t < start + length)
         change = np.asarray(change, dtype=float)
+        tau = np.clip((t - start) / length, 0.0, 1.0)
         angles = angles + np.outer(0.5 * (1.0 - np.cos(np.pi * tau)), change)
-        rates = rates + np.outer(np.where(inside, 0.5 * np.pi / length * np.sin(np.pi * tau),
-                                          0.0), change)
-    return angles, rates
+        tm = t + 0.5 * dt
+        tau = np.clip((tm - start) / length, 0.0, 1.0)
+        inside = (tm > start) & (tm < start + length)
+        angles_m = angles_m + np.outer(0.5 * (1.0 - np.cos(np.pi * tau)), change)
+        rates_m = rates_m + np.outer(np.where(inside, 0.5 * np.pi / length * np.sin(np.pi * tau),
+                                              0.0), change)
+    return angles, angles_m, rates_m
+
+
+def _sinusoids(n, dt, amp, omega, phase):
+    """``sum_j amp_ij sin(omega_ij k dt + phase_ij)`` for ``k = 0 .. n-1`` -> (n, 3).
+
+    Each step number is split as ``k = q M + r`` with ``M`` about ``sqrt(n)``, and
+    ``sin(a + b) = sin a cos b + cos a sin b`` turns the sum over j into, for each axis i,
+    the product of a table over q, (n / M, 6), and one over r, (6, M): about ``2 sqrt(n)``
+    sines and cosines per sinusoid instead of ``n``, which were most of a simulation's time.
+    """
+    M = max(1, math.isqrt(n))
+    coarse = omega * (np.arange(-(-n // M)) * (M * dt))[:, None, None] + phase    # (n/M, 3, 3)
+    fine = omega * (np.arange(M) * dt)[:, None, None]                              # (M, 3, 3)
+    by_q = np.concatenate([amp * np.sin(coarse), amp * np.cos(coarse)], axis=-1)   # (n/M, 3, 6)
+    by_r = np.concatenate([np.cos(fine), np.sin(fine)], axis=-1)                   # (M, 3, 6)
+    table = by_q.transpose(1, 0, 2) @ by_r.transpose(1, 2, 0)                      # (3, n/M, M)
+    return table.reshape(3, -1)[:, :n].T
+
+
+def _sum3(a):
+    """Sum over a last axis of length 3, written out (``np.sum`` is slow for so short an axis)."""
+    return a[..., 0] + a[..., 1] + a[..., 2]
 
 
 def in_shadow(r, sun):
     """Cylindrical Earth shadow: behind the Earth and within one Earth radius of the sun line."""
-    along = np.sum(r * sun, axis=-1)
-    perp = np.linalg.norm(r - along[:, None] * sun, axis=-1)
+    along = _sum3(r * sun)
+    off = r - along[:, None] * sun
+    perp = np.sqrt(_sum3(off * off))
     return (along < 0) & (perp < R_EARTH)
 
 
@@ -235,14 +313,12 @@ def simulate(scenario=DEFAULT, **changes):
 
     # Truth: attitude at the samples, and gyro rates at the middle of each interval,
     # which is the interval's mean rate to second order (a rate-integrating gyro).
-    angles, _ = _attitude(sc, np.random.default_rng(attitude_seed), t)
-    tm = t + 0.5 * sc.dt
-    angles_m, rates_m = _attitude(sc, np.random.default_rng(attitude_seed), tm)
+    angles, angles_m, rates_m = _attitude(sc, np.random.default_rng(attitude_seed), t, sc.dt)
     axes, r, _ = orbit(sc, t)
-    _, _, w_oi_m = orbit(sc, tm)
     a_m = np.deg2rad(angles_m)
     C_m = dcm(a_m[:, 0], a_m[:, 1], a_m[:, 2])
-    w_bi = body_rate_from_euler(a_m, np.deg2rad(rates_m)) + np.einsum("nij,nj->ni", C_m, w_oi_m)
+    w_bi = (body_rate_from_euler(a_m, np.deg2rad(rates_m))
+            + _matvec(C_m, orbit_rate(sc, t + 0.5 * sc.dt)))
 
     b0 = np.asarray(sc.bias0) + rng.normal(0.0, sc.bias0_sigma, 3)
     walk = rng.normal(0.0, sc.bias_rrw * math.sqrt(sc.dt / 3600.0), (N, 3))
@@ -256,10 +332,10 @@ def simulate(scenario=DEFAULT, **changes):
     # Sun in the orbital and body frames, shadow and fields of view.
     jd = sc.epoch_jd + t / 86400.0
     sun = sun_direction_eci(jd)
-    s0 = np.einsum("nij,nj->ni", axes, sun)
-    s0 /= np.linalg.norm(s0, axis=1, keepdims=True)
+    s0 = _matvec(axes, sun)
+    s0 /= np.sqrt(_sum3(s0 * s0))[:, None]
     a = np.deg2rad(angles)
-    sb = np.einsum("nij,nj->ni", dcm(a[:, 0], a[:, 1], a[:, 2]), s0)
+    sb = _matvec(dcm(a[:, 0], a[:, 1], a[:, 2]), s0)
     sb_dss = sb @ _small_rotation(sc.dss_misalignment).T
     dark = in_shadow(r, sun)
     cos_fov = math.cos(sc.dss_fov * DEG)
@@ -280,9 +356,12 @@ def simulate(scenario=DEFAULT, **changes):
             meas[picks, j] += sc.outlier_size * rng.choice([-1.0, 1.0], picks.size) \
                 * rng.uniform(1.0, 2.0, picks.size)
 
-    return pd.DataFrame({
+    columns = {
         "t": t, "gx": gyro[:, 0], "gy": gyro[:, 1], "gz": gyro[:, 2],
         "s0x": s0[:, 0], "s0y": s0[:, 1], "s0z": s0[:, 2],
         "dss1": meas[:, 0], "dss2": meas[:, 1], "ires_roll": meas[:, 2], "ires_pitch": meas[:, 3],
         "phi_true": angles[:, 0], "theta_true": angles[:, 1], "psi_true": angles[:, 2],
-        "eps_x_true": bias[:, 0], "eps_y_true": bias[:, 1], "eps_z_true": bias[:, 2]})
+        "eps_x_true": bias[:, 0], "eps_y_true": bias[:, 1], "eps_z_true": bias[:, 2]}
+    # One (columns, N) block handed over without a copy: pandas would otherwise copy the
+    # columns into such a block itself, at several times the cost.
+    return pd.DataFrame(np.stack(list(columns.values())).T, columns=list(columns), copy=False)
