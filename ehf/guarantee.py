@@ -70,8 +70,8 @@ import numpy as np
 from .examples import Linear
 from .filters import EHF, EKF
 
-__all__ = ["energy_terms", "energy_ratio", "simulate", "linear_system", "LinearRecord",
-           "linear_filter", "run_filter", "FilterRun", "gamma_limits",
+__all__ = ["energy_terms", "energy_ratio", "quadratic_sum", "simulate", "linear_system",
+           "LinearRecord", "linear_filter", "run_filter", "FilterRun", "gamma_limits",
            "adversarial_disturbances", "WorstCase"]
 
 #: Relative tolerance for "w_k lies in the range of Q" and for the range of a semidefinite Q.
@@ -112,7 +112,17 @@ def error_energy(errors, S_bar):
     e = np.atleast_2d(np.asarray(errors, dtype=float))
     if not np.all(np.isfinite(e)):
         raise ValueError("errors must be finite")
-    return float(np.einsum("ki,ij,kj->", e, np.asarray(S_bar, dtype=float), e))
+    return quadratic_sum(e, S_bar)
+
+
+def quadratic_sum(X, M):
+    """``sum_k x_k^T M x_k`` over the rows of ``X`` (N, n), for an (n, n) matrix ``M``.
+
+    One matrix product and an elementwise sum: ``einsum("ki,ij,kj->", X, M, X)`` computes
+    the same, but many times slower, as a triple loop over (N, n, n).
+    """
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    return float(np.sum((X @ np.asarray(M, dtype=float)) * X))
 
 
 def ratio(numerator, denominator):
@@ -142,14 +152,14 @@ def energy_terms(errors, S_bar, x0_error, P0, w, Q, v, R):
     if not np.all(np.isfinite(W)):
         raise ValueError("w must be finite")
     Bq, Q_pinv = _psd_factor(Q, "Q")
-    if W.size:
+    if W.size and Bq.shape[1] < n:         # a Q of full rank has every w in its range
         outside = W - W @ (Bq @ np.linalg.pinv(Bq)).T      # component off the range of Q
         bad = np.linalg.norm(outside, axis=1) > RANGE_TOL * np.linalg.norm(W, axis=1)
         if np.any(bad):
             k = int(np.flatnonzero(bad)[0])
             raise ValueError(f"w[{k}] has a component outside the range of Q: its energy "
                              f"||w||^2_(Q^-1) is infinite")
-    w_term = float(np.einsum("ki,ij,kj->", W, Q_pinv, W))
+    w_term = quadratic_sum(W, Q_pinv)
 
     R = np.atleast_2d(np.asarray(R, dtype=float))
     m = R.shape[0]
@@ -162,13 +172,14 @@ def energy_terms(errors, S_bar, x0_error, P0, w, Q, v, R):
     # One solve per pattern of present measurements (at most 2^m), not one per row; each
     # pattern coded as an integer, since np.unique over boolean rows sorts slowly.
     codes = present @ (1 << np.arange(m))
-    for code in np.unique(codes):
+    for code in np.flatnonzero(np.bincount(codes, minlength=1)):   # the patterns that occur
         pattern = (code >> np.arange(m)) & 1 == 1
         if not pattern.any():                          # missing rows contribute nothing
             continue
-        rows = V[codes == code][:, pattern]
+        # np.compress: the same rows and columns as boolean indexing, several times faster.
+        rows = np.compress(pattern, np.compress(codes == code, V, axis=0), axis=1)
         R_inv = np.linalg.inv(R[np.ix_(pattern, pattern)])
-        v_term += float(np.einsum("ki,ij,kj->", rows, R_inv, rows))
+        v_term += quadratic_sum(rows, R_inv)
     return dict(numerator=numerator, x0=x0_term, w=w_term, v=v_term,
                 denominator=x0_term + w_term + v_term)
 
