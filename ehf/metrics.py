@@ -47,15 +47,31 @@ def error_metrics(t, x, P_diag, truth):
     Returns
     -------
     pandas.DataFrame
-        One row per state: ``state, unit, rmse, mse_over_P, mean_P``.
+        One row per state: ``state, unit, rmse, mse_over_P, mean_P`` (and ``nees``,
+        :func:`error_scores`).
+    """
+    return pd.DataFrame({"state": STATE, "unit": STATE_UNITS,
+                         **error_scores(t, x, P_diag, truth)})
+
+
+def error_scores(t, x, P_diag, truth):
+    """:func:`error_metrics` as arrays, without the table (for callers that score many runs).
+
+    Returns
+    -------
+    dict
+        ``rmse, mse_over_P, mean_P, nees``, each an (n,) array over the states: the RMSE
+        over :func:`converged_window`, MSE over the mean of P's diagonal, that mean, and
+        the mean of each state's ``e_i^2 / P_ii``.
     """
     w = converged_window(t)
-    err = np.asarray(x)[w] - np.asarray(truth)[w]
-    mse = np.mean(err**2, axis=0)
-    mean_P = np.mean(np.asarray(P_diag)[w], axis=0)
-    nees_state = np.mean(err**2 / np.asarray(P_diag)[w], axis=0)
-    return pd.DataFrame({"state": STATE, "unit": STATE_UNITS, "rmse": np.sqrt(mse),
-                         "mse_over_P": mse / mean_P, "mean_P": mean_P, "nees": nees_state})
+    # np.compress: the rows of boolean indexing, several times faster.
+    squared = (np.compress(w, x, axis=0) - np.compress(w, truth, axis=0))**2
+    P = np.compress(w, P_diag, axis=0)
+    mse = np.mean(squared, axis=0)
+    mean_P = np.mean(P, axis=0)
+    return {"rmse": np.sqrt(mse), "mse_over_P": mse / mean_P, "mean_P": mean_P,
+            "nees": np.mean(squared / P, axis=0)}
 
 
 def nees(errors, P):

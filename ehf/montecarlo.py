@@ -17,7 +17,7 @@ import pandas as pd
 
 from . import simulate as sim
 from .cbers2 import STATE
-from .metrics import error_metrics, nominal_share
+from .metrics import error_metrics, error_scores, nominal_share
 from .options import PAPER_FILTERS, Options, check_filters
 from .pipeline import (arrays, energy, energy_denominator, energy_ratio, nominal_gamma,
                        resolve_engine, run_arrays, stop_message, workers_for)
@@ -141,13 +141,14 @@ def score_record(a, filters, options, engine, catch=False):
                               time.perf_counter() - start)
             continue
         kernel = time.perf_counter() - start
-        m = error_metrics(a.t, res.x, res.P_diag, a.truth)
+        m = error_scores(a.t, res.x, res.P_diag, a.truth)
         shares = dict(feasible_share=float(np.mean(res.feasible)),
                       nominal_share=nominal_share(res.gamma_used, nominal_gamma(name, options)),
                       energy_ratio=energy_ratio(res, a, disturbance, denominator))
-        rows += [dict(filter=name, state=r.state, rmse=r.rmse, mse_over_P=r.mse_over_P,
-                      mean_P=r.mean_P, **shares, status="ok", error="", kernel_s=kernel)
-                 for r in m.itertuples()]
+        rows += [dict(filter=name, state=state, rmse=rmse, mse_over_P=mse_over_P,
+                      mean_P=mean_P, **shares, status="ok", error="", kernel_s=kernel)
+                 for state, rmse, mse_over_P, mean_P in zip(
+                     STATE, m["rmse"].tolist(), m["mse_over_P"].tolist(), m["mean_P"].tolist())]
     return rows
 
 
