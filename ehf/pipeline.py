@@ -81,8 +81,9 @@ def arrays(record, gap_factor=data.GAP_FACTOR):
     substeps[long] = np.ceil(intervals[long] / nominal).astype(np.int64)
 
     def block(cols):
-        # Row-major, so the compiled loop reads it as it is, without a copy.
-        return np.ascontiguousarray(record[list(cols)].to_numpy(dtype=float))
+        # Row-major, so the compiled loop reads it as it is, without a copy. Column by column:
+        # selecting a list of columns from the frame costs several times more.
+        return np.column_stack([record[c].to_numpy(dtype=float) for c in cols])
 
     truth = block(data.TRUTH) if data.has_truth(record) else None
     return Arrays(t=t, y=block(MEASUREMENTS), u=block(GYRO), s=block(SUN),
