@@ -348,11 +348,11 @@ def _residual_loop(kin, dss, omega0, X, Y, U, S, DT, out_w, out_v):
             _h_c(X[j], S[j], hv)
         else:
             _h_p(X[j], S[j], hv)
-        if j + 1 < X.shape[0]:
-            out_w[j] = X[j + 1] - fv
-        else:
-            out_w[j] = 0.0              # w_N-1 reaches no estimation error
-        out_v[j] = Y[j] - hv
+        last = j + 1 == X.shape[0]      # w_N-1 reaches no estimation error
+        for a in range(n):              # loops: an array expression allocates at every step
+            out_w[j, a] = 0.0 if last else X[j + 1, a] - fv[a]
+        for a in range(m):
+            out_v[j, a] = Y[j, a] - hv[a]
 
 
 def disturbances(model, truth, Y, U, S, DT):
