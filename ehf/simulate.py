@@ -199,6 +199,23 @@ def dcm(phi, theta, psi):
     return C
 
 
+def to_body(angles, v):
+    """``C(phi, theta, psi) v`` for each row, angles in rad (N, 3), v (N, 3) -> (N, 3).
+
+    The same as ``dcm(...) @ v`` (:func:`dcm`), as the three turns it is made of: by psi
+    about z, then by theta about the new y and by phi about the new x, without forming
+    the matrices.
+    """
+    cf, sf, ct, st, cp, sp = (np.cos(angles[:, 0]), np.sin(angles[:, 0]), np.cos(angles[:, 1]),
+                              np.sin(angles[:, 1]), np.cos(angles[:, 2]), np.sin(angles[:, 2]))
+    x = cp * v[:, 0] + sp * v[:, 1]                 # R3(psi)
+    y = cp * v[:, 1] - sp * v[:, 0]
+    x, z = ct * x - st * v[:, 2], st * x + ct * v[:, 2]    # R2(theta)
+    out = np.empty(np.shape(v))
+    out[:, 0], out[:, 1], out[:, 2] = x, cf * y + sf * z, cf * z - sf * y   # R1(phi)
+    return out
+
+
 def body_rate_from_euler(angles, rates):
     """Exact 3-2-1 kinematics: body rate relative to the orbital frame from Euler rates (rad, rad/s)."""
     phi, theta = angles[:, 0], angles[:, 1]
@@ -316,9 +333,8 @@ def simulate(scenario=DEFAULT, **changes):
     angles, angles_m, rates_m = _attitude(sc, np.random.default_rng(attitude_seed), t, sc.dt)
     axes, r, _ = orbit(sc, t)
     a_m = np.deg2rad(angles_m)
-    C_m = dcm(a_m[:, 0], a_m[:, 1], a_m[:, 2])
     w_bi = (body_rate_from_euler(a_m, np.deg2rad(rates_m))
-            + _matvec(C_m, orbit_rate(sc, t + 0.5 * sc.dt)))
+            + to_body(a_m, orbit_rate(sc, t + 0.5 * sc.dt)))
 
     b0 = np.asarray(sc.bias0) + rng.normal(0.0, sc.bias0_sigma, 3)
     walk = rng.normal(0.0, sc.bias_rrw * math.sqrt(sc.dt / 3600.0), (N, 3))
@@ -334,8 +350,7 @@ def simulate(scenario=DEFAULT, **changes):
     sun = sun_direction_eci(jd)
     s0 = _matvec(axes, sun)
     s0 /= np.sqrt(_sum3(s0 * s0))[:, None]
-    a = np.deg2rad(angles)
-    sb = _matvec(dcm(a[:, 0], a[:, 1], a[:, 2]), s0)
+    sb = to_body(np.deg2rad(angles), s0)
     sb_dss = sb @ _small_rotation(sc.dss_misalignment).T
     dark = in_shadow(r, sun)
     cos_fov = math.cos(sc.dss_fov * DEG)
@@ -349,9 +364,9 @@ def simulate(scenario=DEFAULT, **changes):
     dss2[dark | outage | (sb_dss @ DSS2_BORESIGHT < cos_fov)] = np.nan
     ires = angles[:, :2] + _sensor_noise(rng, sc, sc.ires_sigma, (N, 2))
     meas = np.column_stack([dss1, dss2, ires])
-    for j in range(4):
+    for j in range(4 if sc.outliers else 0):
         valid = np.flatnonzero(np.isfinite(meas[:, j]))
-        if sc.outliers and valid.size:
+        if valid.size:
             picks = rng.choice(valid, size=min(sc.outliers, valid.size), replace=False)
             meas[picks, j] += sc.outlier_size * rng.choice([-1.0, 1.0], picks.size) \
                 * rng.uniform(1.0, 2.0, picks.size)
