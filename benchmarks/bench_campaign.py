@@ -18,6 +18,11 @@ on 2 workers, each into a fresh temporary store. For each it prints:
 * ``of Dask = wall / (tasks / workers)``: the part of it that is scheduling and storing;
 * filter-steps per second per core, from which it projects, labelled as a projection, a
   64-core node and a 10-node cluster of such nodes.
+
+Before the campaigns it splits one task's time in this process (no Dask), the median over
+the records of the best of three repeats: simulating the record, ``ehf.pipeline.arrays``,
+the filters (``kernel_s``) and scoring them (the rest of ``ehf.montecarlo.score_record``),
+in ms and as a share of the filters' time: what a task adds to its filters.
 """
 
 from __future__ import annotations
@@ -55,6 +60,32 @@ def measure(seeds, duration, filters, workers):
                 stored=len(rows) // 6)
 
 
+def task_split(seeds, duration, filters, repeats=3):
+    """One task's time in ms, in this process: ``simulate, arrays, filters, scoring``."""
+    import numpy as np
+    from ehf import simulate as sim
+    from ehf.montecarlo import score_record
+    from ehf.pipeline import arrays
+    cmp.warm()
+    options = Options(gamma=1e-3)
+    best = {}
+    for _ in range(repeats):
+        for seed in range(seeds):
+            start = time.perf_counter()
+            record = sim.simulate(sim.DEFAULT, seed=seed, duration=duration)
+            simulated = time.perf_counter()
+            a = arrays(record)
+            split = time.perf_counter()
+            rows = score_record(a, filters, options, "numba", catch=True)
+            scored = time.perf_counter()
+            kernel = sum(r["kernel_s"] for r in rows[::6])          # six rows per filter
+            for part, seconds in (("simulate", simulated - start), ("arrays", split - simulated),
+                                  ("filters", kernel), ("scoring", scored - split - kernel)):
+                best[part, seed] = min(best.get((part, seed), np.inf), seconds)
+    return {part: 1e3 * float(np.median([best[part, s] for s in range(seeds)]))
+            for part in ("simulate", "arrays", "filters", "scoring")}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--seeds", type=int, default=12, help="records of the base campaign")
@@ -72,6 +103,11 @@ def main(argv=None):
           f"pyarrow {pyarrow.__version__}, numba {numba.__version__}")
     print(f"campaign: {args.seeds} records x {len(filters)} filters ({','.join(filters)}), "
           f"gamma 1e-3, records of {args.duration:g} s at 2 Hz\n")
+    split = task_split(args.seeds, args.duration, filters)
+    besides = split["simulate"] + split["arrays"] + split["scoring"]
+    print("one task in process, ms (median over the records of the best of 3): "
+          + ", ".join(f"{part} {ms:.1f}" for part, ms in split.items())
+          + f"; besides the filters {besides:.1f} ms = {besides / split['filters']:.2f} of them\n")
     cases = [(args.seeds, args.duration, 1), (args.seeds, args.duration, 2),
              (2 * args.seeds, args.duration, 2), (args.seeds, args.duration / 2, 2)]
     head = (f"{'workers':>7} {'records':>7} {'length s':>8} {'runs':>5} {'start s':>7} "
