@@ -63,6 +63,41 @@ def test_simulator_geometry():
     assert dark.mean() > 0.2 and df["dss1"][dark].isna().all()
 
 
+def test_to_body_is_the_dcm_applied():
+    rng = np.random.default_rng(1)
+    angles = rng.uniform(-np.pi, np.pi, (200, 3))
+    v = rng.normal(size=(200, 3))
+    C = sim.dcm(angles[:, 0], angles[:, 1], angles[:, 2])
+    np.testing.assert_allclose(sim.to_body(angles, v), np.einsum("nij,nj->ni", C, v),
+                               rtol=0, atol=1e-14)
+
+
+def test_orbit_rate_is_the_rate_of_the_orbital_axes():
+    """``C_dot = -[w x] C`` for the orbital axes C (rows x_o, y_o, z_o in ECI): the closed form
+    against central differences of the axes themselves."""
+    t = np.linspace(0.0, 6000.0, 7)
+    h = 0.125               # t +- h exact; fourth-order differences: truncation ~ (OMEGA0 h)^4
+    C = {k: sim.orbit(sim.DEFAULT, t + k * h)[0] for k in (-2, -1, 1, 2)}
+    axes, _, w_oi = sim.orbit(sim.DEFAULT, t)
+    C_dot = (C[-2] - 8 * C[-1] + 8 * C[1] - C[2]) / (12 * h)
+    skew = -np.einsum("nij,nkj->nik", C_dot, axes)
+    w = np.stack([skew[:, 2, 1], skew[:, 0, 2], skew[:, 1, 0]], axis=1)
+    np.testing.assert_allclose(w_oi, w, rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(sim.orbit_rate(sim.DEFAULT, t), w_oi)
+    assert np.abs(w_oi[:, 0]).max() > 1e-7      # the node's precession (2e-7 rad/s) is in it
+
+
+@pytest.mark.parametrize("n,dt", [(1, 0.5), (2, 0.5), (7, 1.3), (12061, 0.5), (2704, 0.37)])
+def test_sinusoids_match_the_sines_one_by_one(n, dt):
+    rng = np.random.default_rng(n)
+    amp, omega, phase = (rng.uniform(0.02, 0.12, (3, 3)), 2 * np.pi / rng.uniform(200, 3000, (3, 3)),
+                         rng.uniform(0, 2 * np.pi, (3, 3)))
+    t = np.arange(n) * dt
+    direct = np.sum(amp * np.sin(omega * t[:, None, None] + phase), axis=-1)
+    np.testing.assert_allclose(sim._sinusoids(n, dt, amp, omega, phase), direct, rtol=0,
+                               atol=1e-14)
+
+
 def test_stress_record_is_harder():
     d, s = data.load(data.shipped("default")), data.load(data.shipped("stress"))
     assert np.abs(s["psi_true"].iloc[0]) > 1.0 > np.abs(d["psi_true"].iloc[0])

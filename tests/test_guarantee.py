@@ -17,7 +17,7 @@ import scipy.linalg as sl
 
 from ehf.filters import FilterError
 from ehf.guarantee import (adversarial_disturbances, energy_ratio, energy_terms, gamma_limits,
-                           linear_filter, linear_system, run_filter, simulate)
+                           linear_filter, linear_system, quadratic_sum, run_filter, simulate)
 
 # A 2-state linear model (position-like state observed, rate-like state not), N = 25 steps.
 F = np.array([[1.0, 0.1], [0.0, 0.95]])
@@ -60,6 +60,15 @@ def test_energy_ratio_by_hand():
     t = energy_terms(*args)
     assert (t["numerator"], t["x0"], t["w"], t["v"]) == pytest.approx((10.0, 0.25, 2.5, 1.0))
     assert energy_ratio(*args) == pytest.approx(8.0 / 3.0, rel=1e-14)
+
+
+def test_quadratic_sum():
+    """``sum_k x_k^T M x_k``: by hand, and against einsum for a matrix that is not symmetric."""
+    assert quadratic_sum([[1.0, 2.0], [0.0, -1.0]], [[2.0, 1.0], [0.0, 3.0]]) == 2 + 2 + 12 + 3
+    rng = np.random.default_rng(0)
+    X, M = rng.normal(size=(50, 4)), rng.normal(size=(4, 4))
+    assert quadratic_sum(X, M) == pytest.approx(np.einsum("ki,ij,kj->", X, M, X), rel=1e-13)
+    assert quadratic_sum(X[:1], M) == pytest.approx(X[0] @ M @ X[0], rel=1e-13)
 
 
 def test_scalar_filter_two_steps_by_hand():

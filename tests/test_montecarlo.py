@@ -4,13 +4,27 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ehf import cbers2, montecarlo as mcm, plots
+from ehf import cbers2, metrics, montecarlo as mcm, plots
 from ehf.options import Options
 
 
 @pytest.fixture(scope="module")
 def small_mc():
     return mcm.monte_carlo(4, duration=900.0, options=Options(gamma=1e-3))
+
+
+def test_error_scores_by_hand():
+    """Four steps, the last two scored (the second half in time); state 0 errs by 1 and 3
+    with P 1 and 9, state 1 by 0 and 2 with P 4 and 4."""
+    t = [0.0, 1.0, 2.0, 3.0]
+    truth = np.zeros((4, 2))
+    x = np.array([[50.0, 50.0], [50.0, 50.0], [1.0, 0.0], [3.0, 2.0]])
+    P = np.array([[1.0, 1.0], [1.0, 1.0], [1.0, 4.0], [9.0, 4.0]])
+    m = metrics.error_scores(t, x, P, truth)
+    np.testing.assert_allclose(m["rmse"], [np.sqrt(5.0), np.sqrt(2.0)])
+    np.testing.assert_allclose(m["mean_P"], [5.0, 4.0])
+    np.testing.assert_allclose(m["mse_over_P"], [1.0, 0.5])
+    np.testing.assert_allclose(m["nees"], [1.0, 0.5])
 
 
 def test_monte_carlo_is_seeded_and_complete(small_mc):
