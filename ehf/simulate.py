@@ -170,6 +170,7 @@ def orbit_rate(sc, t):
 
 
 def _frame_rate(inc, cos_u, sin_u):
+    """:func:`orbit_rate` from the cosine and sine of the argument of latitude."""
     w = np.empty(np.shape(cos_u) + (3,))
     w[..., 0] = OMEGA_SUN_SYNC * math.sin(inc) * cos_u
     w[..., 1] = -OMEGA0 - OMEGA_SUN_SYNC * math.cos(inc)
