@@ -167,8 +167,20 @@ def energy_terms(errors, S_bar, x0_error, P0, w, Q, v, R):
     V = np.asarray(v, dtype=float).reshape(-1, m)
     if np.any(np.isinf(V)):
         raise ValueError("v must be finite or NaN (missing)")
-    v_term = 0.0
     present = ~np.isnan(V)
+    if not np.any(R - np.diag(np.diagonal(R))):
+        # A diagonal R weighs each present measurement on its own: (R_aa)^-1 = 1 / R_ii.
+        v_term = float(np.sum(np.where(present, V, 0.0) ** 2 / np.diagonal(R)))
+    else:
+        v_term = _v_energy_by_pattern(V, present, R)
+    return dict(numerator=numerator, x0=x0_term, w=w_term, v=v_term,
+                denominator=x0_term + w_term + v_term)
+
+
+def _v_energy_by_pattern(V, present, R):
+    """``sum_k v_k,a^T (R_aa)^-1 v_k,a`` over the rows of V, ``a`` each row's present entries."""
+    m = R.shape[0]
+    v_term = 0.0
     # One solve per pattern of present measurements (at most 2^m), not one per row; each
     # pattern coded as an integer, since np.unique over boolean rows sorts slowly.
     codes = present @ (1 << np.arange(m))
@@ -180,8 +192,7 @@ def energy_terms(errors, S_bar, x0_error, P0, w, Q, v, R):
         rows = np.compress(pattern, np.compress(codes == code, V, axis=0), axis=1)
         R_inv = np.linalg.inv(R[np.ix_(pattern, pattern)])
         v_term += quadratic_sum(rows, R_inv)
-    return dict(numerator=numerator, x0=x0_term, w=w_term, v=v_term,
-                denominator=x0_term + w_term + v_term)
+    return v_term
 
 
 def energy_ratio(errors, S_bar, x0_error, P0, w, Q, v, R):

@@ -109,6 +109,24 @@ def test_energy_ratio_semidefinite_Q_and_missing_rows():
                      [[0.0, 0.0]], R2)
 
 
+@pytest.mark.parametrize("R", [np.diag([0.5, 2.0, 4.0]),
+                               np.array([[1.0, 0.3, 0.0], [0.3, 2.0, -0.4], [0.0, -0.4, 3.0]])])
+def test_measurement_energy_row_by_row(R):
+    """The v term, diagonal R or not, against its definition: row by row, each row's present
+    entries a weighted by (R_aa)^-1."""
+    rng = np.random.default_rng(3)
+    v = rng.normal(size=(40, 3))
+    v[rng.random((40, 3)) < 0.4] = np.nan
+    expected = 0.0
+    for row in v:
+        a = ~np.isnan(row)
+        if a.any():
+            expected += row[a] @ np.linalg.solve(R[np.ix_(a, a)], row[a])
+    t = energy_terms(np.zeros((1, 2)), np.eye(2), [0.0, 0.0], np.eye(2), np.zeros((1, 2)),
+                     np.eye(2), v, R)
+    assert t["v"] == pytest.approx(expected, rel=1e-13)
+
+
 # ----------------------------------------------------------------------------- (b) H-inf holds
 
 def test_hinf_bound_holds_for_200_random_sequences(hinf):
