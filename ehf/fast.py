@@ -359,11 +359,11 @@ def _residual_loop(kin, dss, omega0, X, Y, U, S, DT, out_w, out_v, fv, hv):
             _h_c(X[j], S[j], hv)
         else:
             _h_p(X[j], S[j], hv)
-        for a in range(n):
-            # w_N-1 reaches no estimation error
-            out_w[j, a] = X[j + 1, a] - fv[a] if j + 1 < X.shape[0] else 0.0
-        for r in range(m):
-            out_v[j, r] = Y[j, r] - hv[r]
+        last = j + 1 == X.shape[0]      # w_N-1 reaches no estimation error
+        for a in range(n):              # loops: an array expression allocates at every step
+            out_w[j, a] = 0.0 if last else X[j + 1, a] - fv[a]
+        for a in range(m):
+            out_v[j, a] = Y[j, a] - hv[a]
 
 
 def disturbances(model, truth, Y, U, S, DT):

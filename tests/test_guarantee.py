@@ -17,7 +17,7 @@ import scipy.linalg as sl
 
 from ehf.filters import FilterError
 from ehf.guarantee import (adversarial_disturbances, energy_ratio, energy_terms, gamma_limits,
-                           linear_filter, linear_system, run_filter, simulate)
+                           linear_filter, linear_system, quadratic_sum, run_filter, simulate)
 
 # A 2-state linear model (position-like state observed, rate-like state not), N = 25 steps.
 F = np.array([[1.0, 0.1], [0.0, 0.95]])
@@ -62,6 +62,15 @@ def test_energy_ratio_by_hand():
     assert energy_ratio(*args) == pytest.approx(8.0 / 3.0, rel=1e-14)
 
 
+def test_quadratic_sum():
+    """``sum_k x_k^T M x_k``: by hand, and against einsum for a matrix that is not symmetric."""
+    assert quadratic_sum([[1.0, 2.0], [0.0, -1.0]], [[2.0, 1.0], [0.0, 3.0]]) == 2 + 2 + 12 + 3
+    rng = np.random.default_rng(0)
+    X, M = rng.normal(size=(50, 4)), rng.normal(size=(4, 4))
+    assert quadratic_sum(X, M) == pytest.approx(np.einsum("ki,ij,kj->", X, M, X), rel=1e-13)
+    assert quadratic_sum(X[:1], M) == pytest.approx(X[0] @ M @ X[0], rel=1e-13)
+
+
 def test_scalar_filter_two_steps_by_hand():
     """The EHF on x_{k+1} = x_k + w_k, y_k = x_k + v_k; P0 = Q = R = S = 1, gamma = 1/2.
 
@@ -98,6 +107,24 @@ def test_energy_ratio_semidefinite_Q_and_missing_rows():
     with pytest.raises(ValueError, match="outside the range of Q"):
         energy_ratio([[1.0, 1.0]], S, [0.0, 0.0], np.eye(2), [[2.0, 1e-3]], Qs,
                      [[0.0, 0.0]], R2)
+
+
+@pytest.mark.parametrize("R", [np.diag([0.5, 2.0, 4.0]),
+                               np.array([[1.0, 0.3, 0.0], [0.3, 2.0, -0.4], [0.0, -0.4, 3.0]])])
+def test_measurement_energy_row_by_row(R):
+    """The v term, diagonal R or not, against its definition: row by row, each row's present
+    entries a weighted by (R_aa)^-1."""
+    rng = np.random.default_rng(3)
+    v = rng.normal(size=(40, 3))
+    v[rng.random((40, 3)) < 0.4] = np.nan
+    expected = 0.0
+    for row in v:
+        a = ~np.isnan(row)
+        if a.any():
+            expected += row[a] @ np.linalg.solve(R[np.ix_(a, a)], row[a])
+    t = energy_terms(np.zeros((1, 2)), np.eye(2), [0.0, 0.0], np.eye(2), np.zeros((1, 2)),
+                     np.eye(2), v, R)
+    assert t["v"] == pytest.approx(expected, rel=1e-13)
 
 
 # ----------------------------------------------------------------------------- (b) H-inf holds
