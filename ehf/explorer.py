@@ -42,6 +42,10 @@ BUCKETS = 300
 #: Smallest half-range of an error panel (deg or deg/h), so a perfect filter is not a flat line.
 FLOOR = {"phi": 1e-3, "theta": 1e-3, "psi": 1e-3, "eps_x": 1e-2, "eps_y": 1e-2, "eps_z": 1e-2}
 DPI = 90
+#: Settings the explorer's figure is drawn with: unhinted text renders in about half the
+#: time of hinted text (a panel's notes and the footer were a third of a slider move's
+#: drawing), and on a screen image at 90 dpi the difference does not show.
+RENDER_RC = {"text.hinting": "none"}
 #: The atlas' fixed γ range: the slider's (1e-6 to 1) and the per-step limits above it.
 ATLAS_RANGE = (3e-7, 1e4)
 
@@ -281,20 +285,23 @@ class Explorer:
         ``static``) is drawn once and kept as a background; the curves, bands, notes, the
         atlas and the footer (the "animated" artists) are drawn over it on every update.
         With the EKF shown, its scale fixes the panels' limits, so a slider move redraws
-        only those.
+        only those. Text is drawn unhinted (:data:`RENDER_RC`).
         """
+        import matplotlib
         from PIL import Image
 
-        if static != self._static_key:
-            self.canvas.draw()                     # everything not animated
-            self._background = self.canvas.copy_from_bbox(self.fig.bbox)
-            self._static_key = static
-        else:
-            self.canvas.restore_region(self._background)
-        animated = [*self.bands.values(), *self.lines.values(), *self.limit_lines.values(),
-                    self.gamma_line, *self.notes.values(), self.fig._supxlabel]
-        for artist in sorted(animated, key=lambda a: a.get_zorder()):   # as a full draw would
-            self.fig.draw_artist(artist)
+        with matplotlib.rc_context(RENDER_RC):
+            if static != self._static_key:
+                self.canvas.draw()                     # everything not animated
+                self._background = self.canvas.copy_from_bbox(self.fig.bbox)
+                self._static_key = static
+            else:
+                self.canvas.restore_region(self._background)
+            animated = [*self.bands.values(), *self.lines.values(),
+                        *self.limit_lines.values(), self.gamma_line, *self.notes.values(),
+                        self.fig._supxlabel]
+            for artist in sorted(animated, key=lambda a: a.get_zorder()):   # as a full draw
+                self.fig.draw_artist(artist)
         buf = io.BytesIO()
         Image.fromarray(np.asarray(self.canvas.buffer_rgba())[..., :3]).save(
             buf, format="png", compress_level=1)

@@ -15,6 +15,8 @@ COLORS = {"ekf": "#1f77b4", "ehf": "#d62728", "soehf": "#2ca02c", "ukf": "#9467b
           "mekf": "#ff7f0e", "truth": "black"}
 LABELS = {"ekf": "EKF", "ehf": "EHF (1st order)", "soehf": "SOEHF (2nd order)", "ukf": "UKF",
           "mekf": "MEKF (quaternion)", "truth": "truth"}
+#: The filters' names in the panels' notes, where the legend has already said what they are.
+SHORT = {"ekf": "EKF", "ehf": "EHF", "soehf": "SOEHF", "ukf": "UKF", "mekf": "MEKF"}
 AXES = (("phi", "eps_x", "roll", "x"), ("theta", "eps_y", "pitch", "y"),
         ("psi", "eps_z", "yaw", "z"))
 
@@ -81,7 +83,7 @@ def offscale_notes(lo, hi, unit, curves):
         values = np.asarray(values, dtype=float)
         values = values[np.isfinite(values)]
         if values.size and (values.max() > hi or values.min() < lo):
-            worst.setdefault(f"{values[np.argmax(np.abs(values))]:.3g}", []).append(LABELS[name])
+            worst.setdefault(f"{values[np.argmax(np.abs(values))]:.3g}", []).append(SHORT[name])
     return [f"{', '.join(names)} off scale: up to {value} {unit}"
             for value, names in worst.items()]
 

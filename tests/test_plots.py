@@ -38,7 +38,7 @@ def test_estimates_are_scaled_by_the_truth_and_the_ekf_and_the_rest_is_named(rec
         span = max(truth.max(), ekf.max()) - min(truth.min(), ekf.min())
         assert hi - lo < 5 * max(span, 0.5)          # not +-200 deg or +-4000 deg/h
         assert lo <= truth.min() and hi >= truth.max()
-        assert "SOEHF (2nd order) off scale: up to" in _texts(ax)
+        assert "SOEHF off scale: up to" in _texts(ax)
     ekf_line = next(line for line in psi.get_lines() if line.get_label() == "EKF")
     soehf_line = next(line for line in psi.get_lines() if line.get_label().startswith("SOEHF"))
     assert ekf_line.get_zorder() > soehf_line.get_zorder()          # the reference on top
@@ -79,6 +79,5 @@ def test_curves_off_scale_at_the_same_value_share_one_note():
     from ehf.plots import offscale_notes
     up = np.array([0.0, 5.0])
     notes = offscale_notes(-1.0, 1.0, "deg", [("ekf", up), ("ehf", up), ("soehf", 2 * up)])
-    assert notes == ["EKF, EHF (1st order) off scale: up to 5 deg",
-                     "SOEHF (2nd order) off scale: up to 10 deg"]
+    assert notes == ["EKF, EHF off scale: up to 5 deg", "SOEHF off scale: up to 10 deg"]
     assert offscale_notes(-1.0, 1.0, "deg", [("ekf", up / 10)]) == []
