@@ -38,6 +38,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 
+import dask
 import pandas as pd
 from distributed import Client, LocalCluster, as_completed
 from distributed.diagnostics.plugin import WorkerPlugin
@@ -51,12 +52,28 @@ from .store import COLUMNS, KEY, Store
 
 #: Tasks in flight per worker: enough to keep every worker busy while results are written.
 IN_FLIGHT_PER_WORKER = 2
+#: Filter-steps a Dask task holds at least, several runs together (:func:`in_tasks`):
+#: about 0.2 s of filters here (a one-orbit record with three filters is 36,000). Each
+#: task costs the scheduler, the client and the messages between them about 10-15 ms of
+#: CPU here, on the cores the workers use; a run is 30-60 ms of filters, too little to
+#: carry that alone.
+TASK_STEPS = 100_000
+#: Tasks per worker a campaign is cut into at least, so that all keep busy to the end.
+TASKS_PER_WORKER = 4
 #: Seconds between looks at how many workers a cluster has (it may grow or shrink).
 WORKERS_EVERY = 5.0
 #: Seconds allowed for a local cluster to start or stop.
 START_TIMEOUT = 60.0
 #: Seconds allowed for a running scheduler to answer.
 CONNECT_TIMEOUT = 10.0
+#: Environment variables the local cluster's nannies leave out of Dask's
+#: ``distributed.nanny.pre-spawn-environ`` when they start a worker. Dask sets
+#: ``MALLOC_TRIM_THRESHOLD_=65536`` there to hand freed memory back to the system at once;
+#: a task here frees and allocates hundreds of arrays of 100-300 kB per record, and with
+#: that setting each comes back as fresh pages: simulating and scoring a record took
+#: 1.4x as long on a worker as in a plain process (a fifth of the filters' time, spent
+#: on page faults). glibc's default, which adapts to the program, is kept instead.
+DROPPED_ENVIRON = ("MALLOC_TRIM_THRESHOLD_",)
 #: The columns that name a configuration in tables (``config`` is their hash).
 LABELS = ("scenario", "duration", "filter", "gamma", "S_bar", "infeasible")
 
@@ -304,6 +321,38 @@ def run_task(task):
             for r in scored]
 
 
+def run_tasks(tasks):
+    """:func:`run_task` on each of ``tasks`` in turn: the runs of one Dask task.
+
+    Returns
+    -------
+    list of list of dict
+        The rows of each task.
+    """
+    return [run_task(task) for task in tasks]
+
+
+def in_tasks(tasks, workers):
+    """``tasks`` cut into consecutive groups of about :data:`TASK_STEPS` filter-steps,
+    one Dask task each, but into at least :data:`TASKS_PER_WORKER` groups per worker.
+
+    Returns
+    -------
+    list of tuple of Task
+    """
+    most = max(1, math.ceil(len(tasks) / (TASKS_PER_WORKER * max(1, workers))))
+    groups, group, steps = [], [], 0
+    for task in tasks:
+        group.append(task)
+        steps += len(task.filters) * (int(task.record.duration / task.record.dt) + 1)
+        if steps >= TASK_STEPS or len(group) >= most:
+            groups.append(tuple(group))
+            group, steps = [], 0
+    if group:
+        groups.append(tuple(group))
+    return groups
+
+
 def warm(engine="numba"):
     """Compile (or load from numba's cache) every kernel a run uses; returns the seconds."""
     start = time.perf_counter()
@@ -363,9 +412,12 @@ def connect(scheduler=None, workers=None, timeout=START_TIMEOUT):
     n = workers or os.cpu_count() or 1
     if n < 1:
         raise ValueError(f"workers must be >= 1, got {n}")
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                           silence_logs=logging.ERROR, death_timeout=timeout)
+    environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
+               if k not in DROPPED_ENVIRON}
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):   # read by the
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,  # nannies, now
+                               host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                               silence_logs=logging.ERROR, death_timeout=timeout)
     try:
         with Client(cluster, timeout=timeout) as client:
             client.wait_for_workers(n, timeout=timeout)
@@ -435,8 +487,9 @@ def run_campaign(campaign, store, scheduler=None, workers=None, progress=None,
     progress : callable, optional
         ``progress(Progress)``, called after every batch of results is stored.
     in_flight : int, optional
-        Tasks submitted and not yet stored (default :data:`IN_FLIGHT_PER_WORKER` per worker,
-        the workers counted every :data:`WORKERS_EVERY` seconds).
+        Dask tasks (groups of runs, :func:`in_tasks`) submitted and not yet stored (default
+        :data:`IN_FLIGHT_PER_WORKER` per worker, the workers counted every
+        :data:`WORKERS_EVERY` seconds).
 
     Returns
     -------
@@ -461,14 +514,14 @@ def run_campaign(campaign, store, scheduler=None, workers=None, progress=None,
         limit = in_flight or IN_FLIGHT_PER_WORKER * n_workers
         looked = time.perf_counter()
         count.started = time.perf_counter()
-        queue = iter(todo)
+        queue = iter(in_tasks(todo, n_workers))
         running = {}
         results = as_completed()
 
         def submit():
-            for task in itertools.islice(queue, max(0, limit - len(running))):
-                future = client.submit(run_task, task, pure=False)
-                running[future] = task
+            for group in itertools.islice(queue, max(0, limit - len(running))):
+                future = client.submit(run_tasks, group, pure=False)
+                running[future] = group
                 results.add(future)
 
         submit()
@@ -476,20 +529,21 @@ def run_campaign(campaign, store, scheduler=None, workers=None, progress=None,
         for batch in results.batches():
             rows = []
             for future in batch:
-                task = running.pop(future)
+                group = running.pop(future)
                 try:
                     got = future.result()
                 except Exception as exc:    # noqa: BLE001 - e.g. KilledWorker: stored, not lost
-                    got = failed_rows(task, exc)
+                    got = [failed_rows(task, exc) for task in group]
                 future.release()
-                rows += got
-                run += got[0]["run_s"] if math.isfinite(got[0]["run_s"]) else 0.0
+                for task_rows in got:
+                    rows += task_rows
+                    run += task_rows[0]["run_s"] if math.isfinite(task_rows[0]["run_s"]) else 0.0
             store.append(rows)
-            per_run = pd.DataFrame(rows).drop_duplicates(list(KEY))
+            per_run = {tuple(r[k] for k in KEY): r for r in rows}   # a row per run x filter
             count.done += len(per_run)
-            count.diverged += int((per_run["status"] == "diverged").sum())
-            count.failed += int((per_run["status"] == "failed").sum())
-            kernel += float(per_run["kernel_s"].fillna(0.0).sum())
+            count.diverged += sum(r["status"] == "diverged" for r in per_run.values())
+            count.failed += sum(r["status"] == "failed" for r in per_run.values())
+            kernel += sum(r["kernel_s"] for r in per_run.values() if math.isfinite(r["kernel_s"]))
             if progress:
                 progress(count)
             if in_flight is None and time.perf_counter() - looked > WORKERS_EVERY:

@@ -77,6 +77,11 @@ def test_store_round_trip_dedupe_and_refusals(tmp_path):
     (tmp_path / "other" / "notes.txt").write_text("mine")
     with pytest.raises(StoreError, match="not an ehf campaign store"):
         Store(tmp_path / "other")
+    short = [dict(r) for r in fake_rows("b", 3, 1.0)]
+    del short[2]["rmse"]
+    with pytest.raises(ValueError, match=r"lack the store columns \['rmse'\]"):
+        store.append(short)                              # a dict without a column
+    assert ("b", 3) not in store.keys()
 
 
 def test_campaign_keys_and_checks():
@@ -101,6 +106,19 @@ def test_campaign_keys_and_checks():
     assert cmp.parse_seeds("3") == (0, 1, 2) and cmp.parse_seeds("5:8") == (5, 6, 7)
     with pytest.raises(ValueError):
         cmp.parse_seeds("8:5")
+
+
+def test_runs_are_cut_into_tasks_of_several_records_each_once_in_order():
+    one_orbit = cmp.Campaign(filters=("ekf", "ehf", "soehf"), seeds=range(48), duration=6030.0)
+    tasks = one_orbit.tasks()
+    for workers in (1, 2, 16):
+        groups = cmp.in_tasks(tasks, workers)
+        assert [t for g in groups for t in g] == tasks                  # each once, in order
+        assert len(groups) >= min(len(tasks), cmp.TASKS_PER_WORKER * workers)
+    steps = 3 * 12061                                   # a one-orbit record, three filters
+    sizes = {len(g) for g in cmp.in_tasks(tasks, 1)}
+    assert sizes == {-(-cmp.TASK_STEPS // steps)}       # enough records to fill a task
+    assert [len(g) for g in cmp.in_tasks(tasks[:3], 2)] == [1, 1, 1]   # short: one each
 
 
 def test_a_run_that_raises_or_diverges_is_recorded():
@@ -168,6 +186,17 @@ def test_cluster_listens_on_localhost_only(cluster):
     ips = listening(procs)
     assert len(workers_of(cluster)) == 2
     assert len(ips) >= 3 and set(ips) == {"127.0.0.1"}, ips   # scheduler, nannies, workers
+
+
+@pytest.mark.slow
+def test_local_workers_keep_the_default_malloc_trimming(cluster):
+    """Dask's MALLOC_TRIM_THRESHOLD_ made simulating and scoring 1.4x slower on a worker
+    (ehf.campaign.DROPPED_ENVIRON); the rest of its worker environment is kept."""
+    environ = cluster.run(lambda: dict(os.environ))
+    assert len(environ) == 2
+    for env in environ.values():
+        assert "MALLOC_TRIM_THRESHOLD_" not in env
+        assert env.get("OMP_NUM_THREADS") == "1"          # Dask's other settings stay
 
 
 @pytest.mark.slow
