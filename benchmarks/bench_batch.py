@@ -11,7 +11,7 @@ In one run, on simulated records (``ehf.simulate``), it prints markdown tables o
    (``ehf.pipeline.run_arrays(..., engine="numba")``) and of ``run_batch`` on 1 and 2
    threads, for the EKF, EHF and SOEHF, with the ratio to FilterPy measured in the same run;
 2. how the batch's cost scales with the number of records, their length and the threads,
-   and (not with ``--quick``) a small campaign on a Dask LocalCluster of 1 and 2 workers
+   and (not with ``--quick``) a campaign of 48 records on a Dask LocalCluster of 1 and 2 workers
    (``bench_campaign.measure``: wall time against the kernel time per worker);
 3. a projection, labelled as such, for a 64-core node and ten of them.
 
@@ -173,7 +173,8 @@ def scaling(quick, repeats):
 
 
 def dask_campaigns(seeds, duration):
-    """Section 2, continued: a small campaign on 1 and 2 local Dask workers."""
+    """Section 2, continued: a campaign on 1 and 2 local Dask workers (its overhead:
+    benchmarks/bench_campaign.py)."""
     from bench_campaign import measure
     print(f"\n**Dask LocalCluster campaign** ({seeds} records of {duration:.0f} s x EKF, EHF, "
           "SOEHF, gamma 1e-3, through ehf.campaign; each task runs its filters on the "
@@ -238,7 +239,7 @@ def main(argv=None):
     fp_record = records(1, 300.0 if args.quick else 600.0, first_seed=200)[0]
     rows = throughput(recs, fp_record, repeats)
     threads = scaling(args.quick, repeats)
-    campaigns = [] if args.quick else dask_campaigns(8, 1500.0)
+    campaigns = [] if args.quick else dask_campaigns(48, 1500.0)
     projection(rows, threads, campaigns)
     print(f"\nload average at the end: {', '.join(f'{v:.1f}' for v in os.getloadavg())}; "
           f"whole benchmark {time.perf_counter() - start:.0f} s")
