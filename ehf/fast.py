@@ -13,6 +13,8 @@ Compiled code is cached on disk in a directory keyed by the sources it is compil
 (so an edit of :mod:`ehf.recursion` can never run stale code), under ``$EHF_CACHE_DIR``,
 ``$NUMBA_CACHE_DIR`` or the user's cache directory (``~/.cache/ehf``), whichever is
 writable first. Where none is, the kernels compile in every process, with a notice.
+The directories of other sources left beside it are removed once unused for
+:data:`STALE_DAYS` days (:func:`prune_stale`).
 """
 
 from __future__ import annotations
@@ -20,8 +22,10 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
+import re
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -91,6 +95,7 @@ def cached_njit(loop, name, modules):
             h.update(Path(module.__file__).read_bytes())
         cache = CACHE_DIR.parent / f"{name}-{h.hexdigest()[:16]}"
         cache.mkdir(parents=True, exist_ok=True)
+        _mark_used(cache)
     saved = numba.config.CACHE_DIR
     if cache is not None:
         numba.config.CACHE_DIR = str(cache)
@@ -100,12 +105,65 @@ def cached_njit(loop, name, modules):
         numba.config.CACHE_DIR = saved
 
 
+#: Days the compiled code of other sources (another version of ehf, or an edit) may go
+#: unused beside :data:`CACHE_DIR` before :func:`prune_stale` removes it.
+STALE_DAYS = 30
+#: The names this module gives its cache directories: ``numba-<digest>`` and
+#: ``<loop>-<digest>`` (:func:`cached_njit`).
+_CACHE_NAME = re.compile(r"[a-z_]+-[0-9a-f]{16}")
+
+
+def _mark_used(path):
+    """Set a cache directory's time to now: :func:`prune_stale` reads it as its last use."""
+    try:
+        os.utime(path)
+    except OSError:
+        pass
+
+
+def prune_stale(base, keep=(), days=STALE_DAYS):
+    """Remove from ``base`` the cache directories unused for ``days`` days, except ``keep``.
+
+    Every edit or version of ehf compiles into a directory of its own (its name holds a
+    digest of the sources), so without this they pile up, several MB each. Only
+    directories named as this module names them, holding nothing but numba's cache files
+    (``.nbi``, ``.nbc``), are removed; the directories in use are marked as used each time
+    ehf is imported (:func:`_mark_used`), so one that another install still uses stays.
+    Errors are ignored: a cache that cannot be cleaned is only larger. Returns the paths
+    removed.
+    """
+    import shutil
+
+    cutoff = time.time() - days * 86400.0
+    keep = {Path(k).resolve() for k in keep}
+    removed = []
+    try:
+        entries = list(Path(base).iterdir())
+    except OSError:
+        return removed
+    for entry in entries:
+        try:
+            if (not _CACHE_NAME.fullmatch(entry.name) or not entry.is_dir()
+                    or entry.is_symlink() or entry.resolve() in keep
+                    or entry.stat().st_mtime > cutoff):
+                continue
+            if all(f.is_dir() or f.suffix in (".nbi", ".nbc") for f in entry.rglob("*")):
+                shutil.rmtree(entry, ignore_errors=True)
+                removed.append(entry)
+        except OSError:
+            continue
+    return removed
+
+
 def compiled_before():
     """Whether the record loop's compiled code is already in the cache (no compile wait)."""
     return CACHE_DIR is not None and any(CACHE_DIR.rglob("fast._record_loop-*.nbi"))
 
 
 CACHE_DIR = cache_dir()
+if CACHE_DIR is not None:
+    _mark_used(CACHE_DIR)
+    prune_stale(CACHE_DIR.parent, keep=[CACHE_DIR])
 if CACHE_DIR is None:
     print("ehf: note: no writable cache directory (set EHF_CACHE_DIR); the compiled filters "
           "compile in every process (about 25 s)", file=sys.stderr)

@@ -93,3 +93,32 @@ def test_without_a_writable_cache_the_compiled_engine_runs_uncached_with_a_notic
 def test_python_m_ehf_names_itself_in_its_usage(tmp_path):
     out = run([sys.executable, "-m", "ehf", "--help"], cwd=tmp_path)
     assert out.stdout.startswith("usage: python -m ehf ")
+
+
+def test_stale_compiled_code_is_pruned_and_nothing_else(tmp_path):
+    """Each edit or version compiles into a directory of its own: those unused for
+    fast.STALE_DAYS go, the one in use, fresh ones and anything not ours stay."""
+    import time
+
+    from ehf import fast
+
+    def cache(name, age_days, files=("x.nbi", "x.nbc")):
+        d = tmp_path / name
+        (d / "sub").mkdir(parents=True)
+        for f in files:
+            (d / "sub" / f).write_bytes(b"")
+        old = time.time() - age_days * 86400.0
+        os.utime(d, (old, old))
+        return d
+
+    stale = [cache("numba-0123456789abcdef", 40), cache("ukf-fedcba9876543210", 31)]
+    in_use = cache("numba-00000000000000aa", 90)
+    fresh = cache("batch-00000000000000bb", 2)
+    not_ours = [cache("numba-notahexdigest0", 40), cache("mekf-00000000000000cc", 40,
+                                                        ("x.nbi", "notes.txt")),
+                cache("baseline", 40)]
+    removed = fast.prune_stale(tmp_path, keep=[in_use])
+    assert sorted(removed) == sorted(stale)
+    assert not any(d.exists() for d in stale)
+    assert in_use.exists() and fresh.exists() and all(d.exists() for d in not_ours)
+    assert fast.prune_stale(tmp_path / "absent") == []
