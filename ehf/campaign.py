@@ -414,8 +414,9 @@ def connect(scheduler=None, workers=None, timeout=START_TIMEOUT):
         raise ValueError(f"workers must be >= 1, got {n}")
     environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
                if k not in DROPPED_ENVIRON}
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):   # read by the
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,  # nannies, now
+    # The nannies read the environment their workers start with when they are made, here.
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                host="127.0.0.1", dashboard_address="127.0.0.1:0",
                                silence_logs=logging.ERROR, death_timeout=timeout)
     try:
