@@ -476,23 +476,30 @@ def predicted_matrix(F, PM_inv, Q, T, P_next):
 
 
 @jitable
-def multiplier(F, P, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res, q, Pl, r, w, rhs, FFt,
+def matrix_vector(M, v, out):
+    """``out = M v`` for an n x n ``M``."""
+    n = N_X
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += M[i, j] * v[j]
+        out[i] = s
+
+
+@jitable
+def multiplier(F, Pl, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res, q, r, w, rhs, FFt,
                L, lam_next):
     """Eq. 13: ``lam_k+1 = (F F^T + xi I)^-1 F (G_k lam_k - H_k^T R^-1 y~_k)``, with
     ``G_k = M_k = I - g S_bar P + H^T R^-1 H P`` or I; False where ``F F^T + xi I`` has no
     Cholesky factor. :func:`ehf.recursion.multiplier`.
 
-    ``M_k lam_k`` is had from vectors, as ``lam + H^T R^-1 (H (P lam)) - g S_bar (P lam)``:
-    the matrix ``M_k`` is never formed (``Pl`` and ``r`` are scratch)."""
+    ``M_k lam_k`` is had from vectors, as ``lam + H^T R^-1 (H Pl) - g S_bar Pl`` with
+    ``Pl = P_k lam_k`` (which Eq. 14 uses too): the matrix ``M_k`` is never formed (``r``
+    is scratch)."""
     n = N_X
     for b in range(q):                       # r = H P lam - y~ (G = M), or -y~
         r[b] = -y_res[b]
     if G_is_M:
-        for i in range(n):
-            v = 0.0
-            for j in range(n):
-                v += P[i, j] * lam[j]
-            Pl[i] = v
         for b in range(q):
             v = 0.0
             for j in range(n):
@@ -508,11 +515,7 @@ def multiplier(F, P, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res, q, Pl, r, w,
                 s += S_bar[i, j] * Pl[j]
             v -= g * s
         w[i] = v
-    for i in range(n):                       # rhs = F w
-        v = 0.0
-        for j in range(n):
-            v += F[i, j] * w[j]
-        rhs[i] = v
+    matrix_vector(F, w, rhs)                 # rhs = F w
     for i in range(n):                       # F F^T + xi I
         for j in range(i, n):
             v = 0.0
@@ -529,15 +532,10 @@ def multiplier(F, P, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res, q, Pl, r, w,
 
 
 @jitable
-def quadratic_error(eta, Pbar, P, lam, Pl, Pbar_next):
-    """Eq. 14: ``Pbar_k+1 = eta Pbar_k + (1 - eta) P_k lam_k lam_k^T P_k``.
-    :func:`ehf.recursion.quadratic_error`."""
+def quadratic_error(eta, Pbar, Pl, Pbar_next):
+    """Eq. 14: ``Pbar_k+1 = eta Pbar_k + (1 - eta) P_k lam_k lam_k^T P_k``, given
+    ``Pl = P_k lam_k``. :func:`ehf.recursion.quadratic_error`."""
     n = N_X
-    for i in range(n):
-        v = 0.0
-        for j in range(n):
-            v += P[i, j] * lam[j]
-        Pl[i] = v
     for i in range(n):
         for j in range(n):
             Pbar_next[i, j] = eta * Pbar[i, j] + (1.0 - eta) * (Pl[i] * Pl[j])
@@ -618,10 +616,11 @@ def step(ws, x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma
                 K[i, b] = v
     predicted_state(x, fx, F, fH, Pbar, K, y_res, q, second, Ky, x_post, x_next)  # (11)
     if second:
-        if not multiplier(F, P, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res, q,
-                          Pl, r, w, rhs, FFt, L, lam_next):                     # (13)
+        matrix_vector(P, lam, Pl)                                  # P_k lam_k: (13) and (14)
+        if not multiplier(F, Pl, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res, q,
+                          r, w, rhs, FFt, L, lam_next):                         # (13)
             return NOT_PD, 4, min_eig, gamma_max, g, feasible
-        quadratic_error(eta, Pbar, P, lam, Pl, Pbar_next)                      # (14)
+        quadratic_error(eta, Pbar, Pl, Pbar_next)                               # (14)
     else:
         for i in range(n):
             lam_next[i] = lam[i]
