@@ -43,10 +43,10 @@ import pandas as pd
 from distributed import Client, LocalCluster, as_completed
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from . import simulate as sim
+from . import registry, simulate as sim
 from .cbers2 import STATE
 from .montecarlo import MC_COLUMNS, score_record
-from .options import PAPER_FILTERS, Options, check_filters
+from .options import Options
 from .pipeline import arrays, resolve_engine
 from .store import COLUMNS, KEY, Store
 
@@ -179,7 +179,7 @@ class Campaign:
     """
 
     scenarios: tuple = ("default",)
-    filters: tuple = PAPER_FILTERS
+    filters: tuple = registry.PAPER
     seeds: tuple = tuple(range(10))
     gammas: tuple | None = None
     S_bars: tuple | None = None
@@ -195,7 +195,7 @@ class Campaign:
         set_("scenarios", tuple(_scenario(s) for s in scenarios))
         if not self.scenarios:
             raise ValueError("a campaign needs at least one scenario")
-        set_("filters", check_filters(self.filters))
+        set_("filters", registry.check(self.filters))
         seeds = tuple(self.seeds)
         if not seeds or any(isinstance(s, bool) or int(s) != s for s in seeds):
             raise ValueError(f"seeds must be one or more integers, got {list(seeds)[:5]}")
@@ -358,7 +358,7 @@ def warm(engine="numba"):
     start = time.perf_counter()
     if engine == "numba":
         a = arrays(sim.simulate(sim.DEFAULT, duration=10.0))
-        score_record(a, PAPER_FILTERS, Options(gamma=1e-3), "numba")
+        score_record(a, registry.PAPER, Options(gamma=1e-3), "numba")
     return time.perf_counter() - start
 
 

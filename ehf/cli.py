@@ -10,7 +10,7 @@ import sys
 import time
 from pathlib import Path
 
-from . import options as opt
+from . import options as opt, registry
 from .options import Options
 
 #: The defaults the command line shows and uses: those of :class:`ehf.options.Options`.
@@ -91,8 +91,8 @@ def _parser(prog="python -m ehf"):
                         "ehf output (its run.json); anything else is refused unless --force")
     c.add_argument("--force", action="store_true",
                    help="replace --out even if it is not an earlier ehf output")
-    c.add_argument("--filters", default=",".join(opt.PAPER_FILTERS),
-                   help=f"comma-separated subset of {', '.join(opt.FILTERS)}, each once")
+    c.add_argument("--filters", default=",".join(registry.PAPER),
+                   help=f"comma-separated subset of {', '.join(registry.NAMES)}, each once")
     d = DEFAULTS
     c.add_argument("--gamma", type=_gamma, default=d.gamma,
                    help="performance parameter of Eqs. 6 and 15 (deg, deg/h units), or 'max': "
@@ -194,8 +194,8 @@ def _campaign_parser(sub, scenarios):
     k.add_argument("--spec", help="TOML file with the campaign (see below)")
     k.add_argument("--scenario", nargs="+", metavar="NAME",
                    help=f"scenarios, of {', '.join(scenarios)} (default: default)")
-    k.add_argument("--filters", help=f"comma-separated subset of {', '.join(opt.FILTERS)} "
-                                     f"(default: {','.join(opt.PAPER_FILTERS)})")
+    k.add_argument("--filters", help=f"comma-separated subset of {', '.join(registry.NAMES)} "
+                                     f"(default: {','.join(registry.PAPER)})")
     k.add_argument("--gamma", nargs="+", type=float, metavar="G",
                    help=f"gamma values (default: {DEFAULTS.gamma:.6g})")
     k.add_argument("--S-bar", dest="S_bar", nargs="+", metavar="NAME",
@@ -265,7 +265,7 @@ def compare(args):
 
     source = args.data or "default"
     path = data.shipped(source) if source in data.RECORDS else Path(source)
-    filters = opt.check_filters(f.strip() for f in args.filters.split(",") if f.strip())
+    filters = registry.check(f.strip() for f in args.filters.split(",") if f.strip())
     options = Options(gamma=0.0 if args.gamma == "max" else args.gamma, eta=args.eta,
                       xi=args.xi, lambda0=args.lambda0,
                       x0=args.x0, S_bar=_s_bar(args.S_bar), G=args.G,
@@ -280,7 +280,7 @@ def compare(args):
                  f"{record['t'].iloc[-1] - record['t'].iloc[0]:.0f} s")
     _compile_notice(engine, progress)
     if args.gamma == "max":
-        hinf = [f for f in filters if opt.RUNGS[f][0]]
+        hinf = [f for f in filters if registry.is_hinf(f)]
         limit = min((pipeline.gamma_limit(record, f, options, engine=engine) for f in hinf),
                     default=0.0)
         options = options.replace(gamma=limit)
@@ -414,7 +414,7 @@ def campaign(args):
     store = given("store")
     if store is None:
         raise ValueError("campaign needs --store DIR (or store in --spec)")
-    filters = given("filters") or ",".join(opt.PAPER_FILTERS)
+    filters = given("filters") or ",".join(registry.PAPER)
     if isinstance(filters, str):
         filters = [f.strip() for f in filters.split(",") if f.strip()]
     seeds = given("seeds")

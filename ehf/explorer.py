@@ -25,16 +25,14 @@ import time
 
 import numpy as np
 
-from . import data, pipeline
+from . import data, pipeline, registry
 from .cbers2 import STATE, SYMBOLS, UNITS
 from .metrics import nees_band, nees_blocks, nominal_share, rmse_table
-from .options import RUNGS, S_BAR, Options
+from .options import S_BAR, Options
 from .plots import COLORS, LABELS, STYLES, add_footer, offscale_notes, provenance, robust_range
 
-FILTER_CHOICES = {"EKF, EHF and SOEHF": ("ekf", "ehf", "soehf"), "EKF and SOEHF": ("ekf", "soehf"),
-                  "EKF and UKF": ("ekf", "ukf"), "EKF": ("ekf",), "EHF": ("ehf",),
-                  "SOEHF": ("soehf",), "UKF": ("ukf",), "EKF and MEKF": ("ekf", "mekf"),
-                  "MEKF": ("mekf",)}
+#: The menu of filter sets (:func:`ehf.registry.explorer_choices`): the paper's three first.
+FILTER_CHOICES = registry.explorer_choices()
 VIEWS = ("true errors ±3√P", "estimates and truth")
 #: Points per drawn line: a record longer than this is drawn as a min/max envelope of
 #: ``BUCKETS`` buckets (two points each), about one per pixel column of a panel.
@@ -330,7 +328,7 @@ class Explorer:
                         a, b, color=shades[name], alpha=0.18, lw=0,
                         label=f"{name.upper()} sees the sun" if i == 0 else None))
             self._atlas_record = self.record.value
-        hinf = [f for f in shown if RUNGS[f][0]]
+        hinf = [f for f in shown if registry.is_hinf(f)]
         for name in hinf:
             g = self.results[name].gamma_max
             line = self._line(self.atlas, ("atlas", name), COLORS[name], lw=0.9,
@@ -399,7 +397,7 @@ class Explorer:
             record, filters, self.options(), engine=self.engine)
         self.run_seconds = time.perf_counter() - start
         for name in filters:                       # outside the timed re-run: cached, once
-            if RUNGS[name][0]:
+            if registry.is_hinf(name):
                 self.gamma_limit(name)
         self._draw(record, filters)
         self.readout.value = self._readout_html(filters)
@@ -425,7 +423,7 @@ class Explorer:
         rows = {}
         gamma = self.gamma.value
         for name, res in self.results.items():
-            if not RUNGS[name][0]:             # a Kalman filter: no Eq. 15
+            if not registry.is_hinf(name):             # a Kalman filter: no Eq. 15
                 continue
             rows[name] = {"feasible_share": float(np.mean(res.feasible)),
                           "nominal_share": nominal_share(res.gamma_used, gamma)}

@@ -39,13 +39,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pandas as pd
 
-from . import metrics, pipeline, simulate as sim, tuning
+from . import metrics, pipeline, registry, simulate as sim, tuning
 from .cbers2 import OMEGA0, STATE
 from .options import Options
 from .recursion import FilterError
 
 #: The filters of the ladder, in its order.
-FILTERS = ("ekf", "ukf", "mekf", "ehf", "soehf")
+FILTERS = registry.LADDER
 #: Where each record starts in its scenario's orbit (s after the ascending node) and its length.
 START, DURATION = 1300.0, 900.0
 #: The Eq. 15 weightings the H-infinity filters run with.
@@ -112,10 +112,10 @@ def variants(record, options, s_bars=S_BARS, fraction=GAMMA_FRACTION, engine="au
              filters=FILTERS):
     """The rungs for a scenario: the Kalman filters, then EHF and SOEHF per S_bar at
     ``fraction`` x the whole-record gamma limit of ``record``."""
-    out = [Variant(f, f) for f in filters if f in ("ekf", "ukf", "mekf")]
+    out = [Variant(f, f) for f in filters if not registry.is_hinf(f)]
     for S in s_bars:
-        for f in ("ehf", "soehf"):
-            if f in filters:
+        for f in filters:
+            if registry.is_hinf(f):
                 limit = pipeline.gamma_limit(record, f, options.replace(S_bar=S), rtol=0.05,
                                              engine=engine)
                 out.append(Variant(f"{f}|{S}", f, S, fraction * limit))
@@ -356,7 +356,7 @@ def energy_table(ladder):
     the Kalman filters with both), the bound 1/gamma and the share of runs below it."""
     rows = []
     for (scen, var), g in ladder.runs.groupby(["scenario", "variant"], sort=False):
-        S_list = [g["S_bar"].iloc[0]] if g["filter"].iloc[0] in ("ehf", "soehf") else list(S_BARS)
+        S_list = [g["S_bar"].iloc[0]] if registry.is_hinf(g["filter"].iloc[0]) else list(S_BARS)
         for S in S_list:
             J = g[f"J_{S}"]
             bound = float(g["bound"].iloc[0])

@@ -15,10 +15,10 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pandas as pd
 
-from . import simulate as sim
+from . import registry, simulate as sim
 from .cbers2 import STATE
 from .metrics import error_metrics, error_scores, nominal_share
-from .options import PAPER_FILTERS, Options, check_filters
+from .options import Options
 from .pipeline import (arrays, energy, energy_denominator, energy_ratio, nominal_gamma,
                        resolve_engine, run_arrays, stop_message, workers_for)
 from .recursion import FilterError
@@ -29,7 +29,7 @@ def run_seeds(n_runs, base_seed=1000):
     return [base_seed + i for i in range(n_runs)]
 
 
-def monte_carlo(n_runs=40, scenario=sim.DEFAULT, filters=PAPER_FILTERS, options=Options(),
+def monte_carlo(n_runs=40, scenario=sim.DEFAULT, filters=registry.PAPER, options=Options(),
                 base_seed=1000, duration=None, engine="auto", workers=None, scheduler=None,
                 store=None):
     """Run ``filters`` on ``n_runs`` simulated records.
@@ -68,7 +68,7 @@ def monte_carlo(n_runs=40, scenario=sim.DEFAULT, filters=PAPER_FILTERS, options=
     """
     if n_runs < 1:
         raise ValueError(f"n_runs must be >= 1, got {n_runs}")
-    filters = check_filters(filters)
+    filters = registry.check(filters)
     engine = resolve_engine(engine)
     changes = {} if duration is None else {"duration": float(duration)}
     seeds = run_seeds(n_runs, base_seed)
@@ -225,7 +225,7 @@ def gamma_sweep(gammas, n_runs=10, scenario=sim.DEFAULT, filters=("ehf", "soehf"
     if scheduler is not None:
         from . import campaign
         seeds = run_seeds(n_runs, base_seed)
-        filters = check_filters(filters)
+        filters = registry.check(filters)
         spec = campaign.Campaign(scenarios=(scenario,), filters=filters, seeds=tuple(seeds),
                                  gammas=tuple(gammas), duration=duration, options=options,
                                  engine=engine)

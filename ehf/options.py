@@ -16,23 +16,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import cbers2, recursion, tuning
+from . import cbers2, recursion, registry, tuning
 from .cbers2 import DSS_FORMS, KINEMATICS
 from .recursion import G_CHOICES, POLICIES
 from .tuning import PAPER, S_BAR
 
-#: The filters a CBERS-2 run can use: the extended Kalman filter, the first-order and the
-#: second-order extended H-infinity filter, the unscented Kalman filter (:mod:`ehf.ukf`) and
-#: the multiplicative EKF on a quaternion (:mod:`ehf.mekf`).
-FILTERS = ("ekf", "ehf", "soehf", "ukf", "mekf")
-#: The paper's three, which the main job and the Monte Carlo run unless told otherwise.
-PAPER_FILTERS = ("ekf", "ehf", "soehf")
-#: Their rungs on the ladder of :mod:`ehf.recursion`: (hinf, second). The UKF's parameters
-#: and the MEKF's are a Kalman filter's.
-RUNGS = {"ekf": (False, False), "ehf": (True, False), "soehf": (True, True),
-         "ukf": (False, False), "mekf": (False, False)}
+#: The filters, the paper's three and how a run is computed: read from the one table of
+#: filters (:mod:`ehf.registry`), re-exported for the user-facing layers.
+FILTERS, PAPER_FILTERS = registry.NAMES, registry.PAPER
 #: How a run is computed: compiled with numba, the numpy reference, or numba when installed.
-ENGINES = ("auto", "numba", "numpy")
+ENGINES = ("auto",) + registry.ENGINES
 
 __all__ = ["Options", "FILTERS", "PAPER_FILTERS", "ENGINES", "POLICIES", "G_CHOICES", "KINEMATICS",
            "DSS_FORMS", "S_BAR", "PAPER", "check_filters"]
@@ -47,18 +40,8 @@ def _matrix_or_none(value, name):
     return tuple(tuple(float(v) for v in row) for row in a)
 
 
-def check_filters(filters):
-    """``filters`` as a tuple of distinct names of :data:`FILTERS`, or a ValueError."""
-    if isinstance(filters, str):
-        filters = (filters,)
-    filters = tuple(filters)
-    bad = [f for f in filters if f not in FILTERS]
-    if bad or not filters:
-        raise ValueError(f"filters must name some of {FILTERS}, got {list(filters)}")
-    repeated = sorted({f for f in filters if filters.count(f) > 1})
-    if repeated:
-        raise ValueError(f"filters named more than once: {repeated}")
-    return filters
+#: ``filters`` as a tuple of distinct filter names, or a ValueError (:func:`ehf.registry.check`).
+check_filters = registry.check
 
 
 @dataclass(frozen=True)
@@ -169,9 +152,9 @@ class Options:
 
     def parameters(self, filter, dt):
         """The validated :class:`ehf.recursion.Parameters` of ``filter`` at interval ``dt``."""
-        hinf, second = RUNGS[recursion.choice(filter, FILTERS, "filter")]
+        f = registry.get(filter)
         _, Q, R = self.matrices(dt)
-        p = recursion.Parameters(Q=Q, R=R, hinf=hinf, second=second, gamma=self.gamma,
+        p = recursion.Parameters(Q=Q, R=R, hinf=f.hinf, second=f.second, gamma=self.gamma,
                                  S_bar=self.S_bar_matrix(), infeasible=self.infeasible,
                                  margin=self.margin, G=self.G, eta=self.eta, xi=self.xi,
                                  gate=self.gate)

@@ -18,9 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from . import data, filters as reference, metrics, tuning
+from . import data, filters as reference, metrics, registry, tuning
 from .cbers2 import GYRO, MEASUREMENTS, STATE, SUN
-from .options import ENGINES, PAPER_FILTERS, RUNGS, Options, check_filters
+from .options import ENGINES, Options
 from .recursion import FilterError
 
 ESTIMATE_COLUMNS = (("t", "filter") + STATE + tuple(f"P_{s}" for s in STATE) + ("feasible",))
@@ -125,14 +125,16 @@ def run_arrays(a, filter="soehf", options=Options(), engine="auto", progress=Non
     Parameters
     ----------
     a : Arrays
-    filter : {"ekf", "ehf", "soehf", "ukf", "mekf"}
+    filter : str
+        A name of :data:`ehf.registry.NAMES`.
     options : Options
     engine : {"auto", "numba", "numpy"}
         ``"numba"``: the compiled loop of :mod:`ehf.fast`; ``"numpy"``: the reference
         driver of :mod:`ehf.filters` (same equations, ~20x slower); ``"auto"``: numba when
-        it is installed, else numpy with a warning. The UKF (:mod:`ehf.ukf`) has its own
-        loop, compiled or not. The MEKF (:mod:`ehf.mekf`) has its own
-        loop, compiled or not, and reports its quaternion estimate as the same 3-2-1 angles.
+        it is installed, else numpy with a warning. The filter's family
+        (:mod:`ehf.registry`) decides the recursion: the extended ladder, the UKF
+        (:mod:`ehf.ukf`) or the MEKF (:mod:`ehf.mekf`, which reports its quaternion
+        estimate as the same 3-2-1 angles), each compiled or not.
     progress : callable, optional
         ``progress(k, N)``.
 
@@ -145,12 +147,13 @@ def run_arrays(a, filter="soehf", options=Options(), engine="auto", progress=Non
     model = options.model()
     gap_q = a.gap_q
     Q_gap = tuning.gap_rate_weight()
-    if filter == "ukf":            # its own loop (ehf.ukf), compiled or not
+    family = registry.get(filter).family
+    if family == "unscented":
         from . import ukf
         result, _ = ukf.run(model, parameters, state, a.y, list(zip(a.u, a.dt)),
                             [(s,) for s in a.s], a.q_scale, a.substeps, gap_q, Q_gap,
                             progress=progress, engine=resolve_engine(engine))
-    elif filter == "mekf":         # its own loop (ehf.mekf), compiled or not
+    elif family == "multiplicative":
         from . import mekf
         result, _ = mekf.run(parameters, state, a.y, a.u, a.dt, a.s, model.omega0, a.q_scale,
                              a.substeps, gap_q, Q_gap, progress=progress,
@@ -261,7 +264,7 @@ def energy_ratio(result, a, disturbance, denominator=None):
 
 def nominal_gamma(filter, options):
     """The gamma ``filter`` runs with when nothing bounds it: ``options.gamma``, 0 for the EKF."""
-    return options.gamma if RUNGS[filter][0] else 0.0
+    return options.gamma if registry.is_hinf(filter) else 0.0
 
 
 def stop_message(filter, t, failure):
@@ -269,7 +272,7 @@ def stop_message(filter, t, failure):
     return f"{filter} stopped at step {failure.step} (t = {t[failure.step]:.10g} s): {failure}"
 
 
-def compare(record, filters=PAPER_FILTERS, options=Options(), engine="auto", progress=None,
+def compare(record, filters=registry.PAPER, options=Options(), engine="auto", progress=None,
             workers=None):
     """Run several filters on one record; return estimates, metrics and the raw results.
 
@@ -300,7 +303,7 @@ def compare(record, filters=PAPER_FILTERS, options=Options(), engine="auto", pro
     results : dict
         ``filter -> RunResult`` (only the steps before the stop, for a filter that stopped).
     """
-    filters = check_filters(filters)
+    filters = registry.check(filters)
     record = data.validate(record, source="record")
     t = record["t"].to_numpy(dtype=float)
     w = metrics.converged_window(t)
@@ -360,7 +363,8 @@ def gamma_limit(record, filter="ehf", options=Options(), rtol=0.01, engine="auto
     ----------
     record : pandas.DataFrame
         A record of the :mod:`ehf.data` schema.
-    filter : {"ehf", "soehf"}
+    filter : str
+        An H-infinity filter (:data:`ehf.registry.HINF`).
     options : Options
         Everything but gamma and the Eq. 15 policy.
     rtol : float
@@ -378,8 +382,9 @@ def gamma_limit(record, filter="ehf", options=Options(), rtol=0.01, engine="auto
     assumes the feasible gammas form an interval ``[0, limit)``, as they did in every case
     tried. Each probe is one run of the filter (about 0.1 s on the compiled engine).
     """
-    if not RUNGS[filter][0]:
-        raise ValueError(f"gamma_limit needs an H-infinity filter (ehf, soehf), got {filter!r}")
+    if not registry.is_hinf(filter):
+        raise ValueError(f"gamma_limit needs an H-infinity filter ({', '.join(registry.HINF)}), "
+                         f"got {filter!r}")
     if not rtol > 0:
         raise ValueError(f"rtol must be > 0, got {rtol}")
     a = arrays(data.validate(record, source="record"))

@@ -9,24 +9,17 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import registry
 from .cbers2 import DSS1_BORESIGHT, DSS2_BORESIGHT, STATE, SYMBOLS, UNITS
 
-COLORS = {"ekf": "#1f77b4", "ehf": "#d62728", "soehf": "#2ca02c", "ukf": "#9467bd",
-          "mekf": "#ff7f0e", "truth": "black"}
-LABELS = {"ekf": "EKF", "ehf": "EHF (1st order)", "soehf": "SOEHF (2nd order)", "ukf": "UKF",
-          "mekf": "MEKF (quaternion)", "truth": "truth"}
-#: The filters' names in the panels' notes, where the legend has already said what they are.
-SHORT = {"ekf": "EKF", "ehf": "EHF", "soehf": "SOEHF", "ukf": "UKF", "mekf": "MEKF"}
+#: Each filter's colour, label, short name (in panel notes, where the legend has already
+#: said what they are) and line style, and the truth's: from :mod:`ehf.registry`.
+COLORS, LABELS, SHORT, STYLES = (registry.colors(), registry.labels(), registry.short_names(),
+                                 registry.styles())
 AXES = (("phi", "eps_x", "roll", "x"), ("theta", "eps_y", "pitch", "y"),
         ("psi", "eps_z", "yaw", "z"))
 
 
-#: Line styles: the EKF, the reference, on top and solid; the H-infinity filters under it,
-#: dashed and dotted, so that a filter that coincides with another stays visible.
-STYLES = {"ekf": dict(lw=1.4, ls="-", zorder=3), "ehf": dict(lw=1.0, ls="--", zorder=2),
-          "soehf": dict(lw=1.0, ls=":", zorder=2.5), "ukf": dict(lw=1.0, ls="-.", zorder=2.2),
-          "mekf": dict(lw=1.2, ls=(0, (5, 1, 1, 1)), zorder=2.8),
-          "truth": dict(lw=1.0, ls="--", zorder=4)}
 #: How far beyond the reference's range a panel's y-limits reach (as a share of it).
 PAD = 0.6
 
