@@ -33,7 +33,9 @@ import numpy as np
 from numba.extending import register_jitable
 
 from .cbers2 import N_X, N_Y
-from .recursion import (BOUND, EQ15_FAILED, GUARD, GUARDED, NON_FINITE, NOT_PD, OK, RAISE)
+from .recursion import (BOUND, EQ13_MATRIX, EQ15_FAILED, EQ15_MATRIX, GUARD, GUARDED,
+                        INFORMATION_MATRIX, NON_FINITE, NOT_PD, OK, P_MATRIX, R_MATRIX, RAISE,
+                        gate_rejects)
 
 #: How the step's functions are compiled: without numba's reference counting (``_nrt=False``).
 #: They only index buffers made by :func:`workspace` and the caller, so they need none, and
@@ -315,7 +317,7 @@ def select_rows(y, hx, H, hH, R, P, Pbar, second, gate, rows, y_res, rejected, H
                 for j in range(n):
                     Ph += P[i, j] * H[r, j]
                 spread += H[r, i] * Ph
-            if res * res > gate * gate * spread:
+            if gate_rejects(res, spread, gate):
                 rejected[r] = True
                 continue
         rows[q] = r
@@ -559,19 +561,19 @@ def step(ws, x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma
     q = select_rows(y, hx, H, hH, R, P, Pbar, second, gate, rows, y_res, rejected, H_k, R_k)
     if not hinf:                                                               # the EKF
         if not factor(P, n, L):
-            return NOT_PD, 0, nan, nan, 0.0, False
+            return NOT_PD, P_MATRIX, nan, nan, 0.0, False
         # E holds H P H^T + R and R_inv its inverse here: the buffers of the H-infinity rungs
         # that this rung does not use
         if not covariance_form(P, q, H_k, R_k, T, E, L, L_inv, R_inv, K, PM_inv):
-            return NOT_PD, 3, nan, nan, 0.0, False
+            return NOT_PD, R_MATRIX, nan, nan, 0.0, False
         min_eig, gamma_max, g, feasible = nan, nan, 0.0, True
     else:
         if q > 0:
             if not factor(R_k, q, L):
-                return NOT_PD, 3, nan, nan, 0.0, False
+                return NOT_PD, R_MATRIX, nan, nan, 0.0, False
             invert_factor(L, q, L_inv, R_inv)
         if not factor(P, n, L):
-            return NOT_PD, 0, nan, nan, 0.0, False
+            return NOT_PD, P_MATRIX, nan, nan, 0.0, False
         invert_factor(L, n, L_inv, P_inv)
         information(P_inv, H_k, R_inv, q, HtRinv, A)
         # A's factor is made only where it is used. With S_bar = s I, Eq. 15 needs none,
@@ -582,7 +584,7 @@ def step(ws, x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma
         if not later:
             status = information_factor(A, L, A_factor_inv)
             if status != OK:
-                return status, int(status == NOT_PD), nan, nan, 0.0, False
+                return status, INFORMATION_MATRIX * (status == NOT_PD), nan, nan, 0.0, False
         min_eig, gamma_max = eq15_check(A, A_factor_inv, gamma, S_bar, s_scalar,
                                         W, T, d, c)                           # (15)
         feasible = min_eig > 0.0
@@ -595,7 +597,7 @@ def step(ws, x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma
                 if later:
                     status = information_factor(A, L, A_factor_inv)
                     if status != OK:
-                        return status, int(status == NOT_PD), nan, nan, 0.0, False
+                        return status, INFORMATION_MATRIX * (status == NOT_PD), nan, nan, 0.0, False
                 return EQ15_FAILED, 0, min_eig, gamma_max, gamma, False
             g = margin * gamma_max if policy == BOUND else 0.0
         if g > 0.0 and shifted_factor_exists(A, g, S_bar, E):
@@ -604,9 +606,9 @@ def step(ws, x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma
             if later:
                 status = information_factor(A, L, A_factor_inv)
                 if status != OK:
-                    return status, int(status == NOT_PD), nan, nan, 0.0, False
+                    return status, INFORMATION_MATRIX * (status == NOT_PD), nan, nan, 0.0, False
             if g != 0.0:
-                return NOT_PD, 2, min_eig, gamma_max, g, feasible
+                return NOT_PD, EQ15_MATRIX, min_eig, gamma_max, g, feasible
             spd_inverse_from_factor(A_factor_inv, n, PM_inv)                   # E = A
         for i in range(n):                                                     # (10)
             for b in range(q):
@@ -619,7 +621,7 @@ def step(ws, x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma
         matrix_vector(P, lam, Pl)                                  # P_k lam_k: (13) and (14)
         if not multiplier(F, Pl, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res, q,
                           r, w, rhs, FFt, L, lam_next):                         # (13)
-            return NOT_PD, 4, min_eig, gamma_max, g, feasible
+            return NOT_PD, EQ13_MATRIX, min_eig, gamma_max, g, feasible
         quadratic_error(eta, Pbar, Pl, Pbar_next)                               # (14)
     else:
         for i in range(n):

@@ -71,8 +71,9 @@ __all__ = ["MekfState", "run", "step", "quat_multiply", "quat_from_rotation",
            "quat_from_euler", "attitude_matrix", "euler_from_matrix", "euler_transform"]
 
 DEG = math.pi / 180.0
-#: Status codes of :func:`kernel`.
-OK, NOT_PD, NON_FINITE = 0, 1, 2
+#: Status codes of :func:`kernel`: the one table of :mod:`ehf.recursion` (its NOT_PD is the
+#: innovation covariance's, the only factor it takes).
+OK, NOT_PD, NON_FINITE = recursion.OK, recursion.NOT_PD, recursion.NON_FINITE
 
 # The functions below are written so that numba can compile them as they are (no np.ix_,
 # no einsum, explicit loops for row selection): the numpy engine runs them in Python, the
@@ -169,15 +170,7 @@ def kernel(q, b, P, y, u, dt, s, omega0, Qk, R, gate):
         res, H, Rr = _select(rows, y, hx, H_full, R)
         if gate < np.inf:
             S = H @ P @ H.T + Rr
-            keep = np.empty(rows.size, dtype=np.int64)
-            n_keep = 0
-            for i in range(rows.size):
-                if res[i] * res[i] > gate * gate * S[i, i]:
-                    rejected[rows[i]] = True
-                else:
-                    keep[n_keep] = rows[i]
-                    n_keep += 1
-            rows = keep[:n_keep]
+            rows = rows[recursion.gated(rows, res, np.diag(S).copy(), gate, rejected)]
             res, H, Rr = _select(rows, y, hx, H_full, R)
         if rows.size > 0:
             S = H @ P @ H.T + Rr
@@ -315,12 +308,9 @@ def step(parameters, state, y, u, dt, s, omega0=OMEGA0, q_scale=1.0, Q_extra=0.0
 
 
 def _raise(status, k):
-    if status == NOT_PD:
-        raise FilterError(f"filter diverged at step {k}: the innovation covariance S is not "
-                          f"positive definite", k, "diverged")
+    """The FilterError of a status code of :func:`kernel` at step k (nothing for OK)."""
     if status != OK:
-        raise FilterError(recursion.failure_message(recursion.NON_FINITE, k, 0, np.nan, 0.0,
-                                                    np.nan), k, "diverged")
+        recursion.raise_failure(status, k, recursion.INNOVATION_MATRIX, np.nan, 0.0, np.nan)
 
 
 def _loop(Y, U, DT, S, QS, NSUB, GQ, Q, Q_gap, R, gate, omega0, q, b, P, out_x, out_Pd,

@@ -77,9 +77,14 @@ DEFAULT_MARGIN = 0.5
 #: The paper's parameters of Eqs. 13-14 (Section 3).
 PAPER_ETA, PAPER_XI, PAPER_LAMBDA0 = 0.9, 1.3, 0.1
 
-# Status of a step. NOT_PD names the matrix in ``detail`` (MATRICES).
+#: The status of a step, the one table of every filter and engine (the UKF and the MEKF
+#: report theirs with it too). NOT_PD names the matrix in ``detail``, an index of MATRICES.
 OK, EQ15_FAILED, NOT_PD, NON_FINITE = 0, 1, 2, 3
-MATRICES = ("P", "P^-1 + H^T R^-1 H", "the Eq. 15 matrix", "R", "F F^T + xi I (Eq. 13)")
+MATRICES = ("P", "P^-1 + H^T R^-1 H", "the Eq. 15 matrix", "R", "F F^T + xi I (Eq. 13)",
+            "the innovation covariance H P H^T + R", "the filtered P_post")
+#: The ``detail`` of a NOT_PD failure: which matrix of MATRICES had no Cholesky factor.
+(P_MATRIX, INFORMATION_MATRIX, EQ15_MATRIX, R_MATRIX, EQ13_MATRIX, INNOVATION_MATRIX,
+ POSTERIOR_MATRIX) = range(len(MATRICES))
 CAUSES = {OK: "ok", EQ15_FAILED: "eq15_failed", NOT_PD: "diverged", NON_FINITE: "diverged"}
 
 
@@ -262,6 +267,27 @@ def residual(y, hx, hH, Pbar, rows, second):
     return y_res
 
 
+def gate_rejects(res, spread, gate):
+    """The innovation gate's rule, for every filter and engine: a residual ``res`` is
+    rejected where it exceeds ``gate`` predicted standard deviations ``sqrt(spread)``
+    (False for a NaN residual, and always where ``gate = inf``, off)."""
+    return res * res > gate * gate * spread
+
+
+def gated(rows, y_res, spread, gate, rejected):
+    """The positions in ``rows`` that the gate keeps, given each row's residual and
+    predicted variance ``spread``; the rows it refuses are flagged in ``rejected`` (m,)."""
+    keep = np.empty(rows.size, dtype=np.int64)
+    q = 0
+    for a in range(rows.size):
+        if gate_rejects(y_res[a], spread[a], gate):
+            rejected[rows[a]] = True
+        else:
+            keep[q] = a
+            q += 1
+    return keep[:q]
+
+
 def innovation_gate(rows, y_res, H, R, P, gate):
     """Drop the ``rows`` whose residual exceeds ``gate`` predicted standard deviations.
 
@@ -269,22 +295,12 @@ def innovation_gate(rows, y_res, H, R, P, gate):
     residuals and a flag per measurement (m,) that is True where a row was rejected.
     """
     rejected = np.zeros(R.shape[0], dtype=np.bool_)
-    keep = np.empty(rows.size, dtype=np.int64)
-    q = 0
+    spread = np.empty(rows.size)
     for a in range(rows.size):
         r = rows[a]
-        spread = H[r] @ P @ H[r] + R[r, r]
-        if y_res[a] * y_res[a] > gate * gate * spread:
-            rejected[r] = True
-        else:
-            keep[q] = a
-            q += 1
-    kept_rows = np.empty(q, dtype=np.int64)
-    kept_res = np.empty(q)
-    for a in range(q):
-        kept_rows[a] = rows[keep[a]]
-        kept_res[a] = y_res[keep[a]]
-    return kept_rows, kept_res, rejected
+        spread[a] = H[r] @ P @ H[r] + R[r, r]
+    keep = gated(rows, y_res, spread, gate, rejected)
+    return rows[keep], y_res[keep], rejected
 
 
 def information(P_inv, H, R_inv):
@@ -423,17 +439,17 @@ def step(x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma, S_
     if q > 0:
         cr, ok = cholesky(R_k)
         if not ok:
-            return stopped(NOT_PD, 3, x, P, Pbar, lam, np.nan, np.nan, 0.0, False, rejected)
+            return stopped(NOT_PD, R_MATRIX, x, P, Pbar, lam, np.nan, np.nan, 0.0, False, rejected)
         R_inv = spd_inverse_from_factor(tril_inverse(cr))
 
     c, ok = cholesky(P)
     if not ok:
-        return stopped(NOT_PD, 0, x, P, Pbar, lam, np.nan, np.nan, 0.0, False, rejected)
+        return stopped(NOT_PD, P_MATRIX, x, P, Pbar, lam, np.nan, np.nan, 0.0, False, rejected)
     P_inv = spd_inverse_from_factor(tril_inverse(c))
     A, HtRinv = information(P_inv, H_k, R_inv)
     ca, ok = cholesky(A)
     if not ok:
-        return stopped(NOT_PD, 1, x, P, Pbar, lam, np.nan, np.nan, 0.0, False, rejected)
+        return stopped(NOT_PD, INFORMATION_MATRIX, x, P, Pbar, lam, np.nan, np.nan, 0.0, False, rejected)
     ca_inv = tril_inverse(ca)
 
     min_eig, gamma_max, g, feasible = np.nan, np.nan, 0.0, True
@@ -455,7 +471,7 @@ def step(x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma, S_
         if g != 0.0:
             ce, ok = cholesky(A - g * S_bar)
             if not ok:
-                return stopped(NOT_PD, 2, x, P, Pbar, lam,
+                return stopped(NOT_PD, EQ15_MATRIX, x, P, Pbar, lam,
                                min_eig, gamma_max, g, feasible, rejected)
             ce_inv = tril_inverse(ce)
     PM_inv = spd_inverse_from_factor(ce_inv)                                   # P_k M_k^-1
@@ -468,7 +484,7 @@ def step(x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma, S_
         G = M if G_is_M else np.eye(n)
         lam_next, ok = multiplier(F, G, lam, HtRinv, y_res, xi)                # (13)
         if not ok:
-            return stopped(NOT_PD, 4, x, P, Pbar, lam, min_eig, gamma_max, g, feasible, rejected)
+            return stopped(NOT_PD, EQ13_MATRIX, x, P, Pbar, lam, min_eig, gamma_max, g, feasible, rejected)
         Pbar_next = quadratic_error(eta, Pbar, P, lam)                         # (14)
     P_next = predicted_matrix(F, PM_inv, Q)                                    # (12)
 
@@ -485,7 +501,7 @@ def step(x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma, S_
 #: The functions of this module that compiled code may call (ehf.fast registers them for the
 #: compiled UKF and MEKF; the compiled EKF, EHF and SOEHF run ehf.kernel).
 KERNELS = (cholesky, tril_inverse, spd_inverse_from_factor, trace_terms, available_rows,
-           residual, innovation_gate, information, stopped, eq15_check, prior_allows, gain, predicted_state, predicted_matrix,
+           residual, gate_rejects, gated, innovation_gate, information, stopped, eq15_check, prior_allows, gain, predicted_state, predicted_matrix,
            multiplier, quadratic_error, step)
 
 

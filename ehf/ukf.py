@@ -151,8 +151,11 @@ class SigmaWeights:
         return sigma_offsets(L, self.c)
 
 
-#: Status codes of the array functions (:func:`update`, the compiled loop).
-OK, P_NOT_PD, S_NOT_PD, POST_NOT_PD, NON_FINITE = 0, 1, 2, 3, 4
+#: The status codes: the one table of :mod:`ehf.recursion`; a NOT_PD failure names its
+#: matrix by a ``detail`` of :data:`ehf.recursion.MATRICES`.
+OK, NOT_PD, NON_FINITE = recursion.OK, recursion.NOT_PD, recursion.NON_FINITE
+P_MATRIX, INNOVATION_MATRIX, POSTERIOR_MATRIX = (recursion.P_MATRIX, recursion.INNOVATION_MATRIX,
+                                                 recursion.POSTERIOR_MATRIX)
 
 # The functions from here to :func:`step` are written so that numba compiles them as they
 # are (explicit row selection, no np.ix_, no closures): the numpy engine runs them in
@@ -240,7 +243,7 @@ def update(x, P, y, rows, dX, dZ, dy, Wm, Wc, R, gate):
     -------
     tuple
         ``(status, x_post, P_post, y_res, rejected)``; status :data:`OK` or
-        :data:`S_NOT_PD`.
+        :data:`NOT_PD` (the innovation covariance has no factor).
     """
     m = y.size
     rejected = np.zeros(m, dtype=np.bool_)
@@ -251,22 +254,14 @@ def update(x, P, y, rows, dX, dZ, dy, Wm, Wc, R, gate):
     S = _weighted_cov(E, E, Wc) + _block(R, rows)
     S = 0.5 * (S + S.T)
     if gate < np.inf:
-        keep = np.empty(rows.size, dtype=np.int64)
-        n_keep = 0
-        for i in range(rows.size):
-            if innov[i] * innov[i] > gate * gate * S[i, i]:
-                rejected[rows[i]] = True
-            else:
-                keep[n_keep] = i
-                n_keep += 1
-        keep = keep[:n_keep]
+        keep = recursion.gated(rows, innov, np.diag(S).copy(), gate, rejected)
         rows, innov, E, S = rows[keep], innov[keep], _columns(E, keep), _block(S, keep)
     if rows.size == 0:
         return OK, x.copy(), P.copy(), y_res, rejected
     Pxz = _weighted_cov(np.ascontiguousarray(dX[1:]), np.ascontiguousarray(E[1:]), Wc[1:])
     cs, ok = cholesky(S)
     if not ok:
-        return S_NOT_PD, x, P, y_res, rejected
+        return NOT_PD, x, P, y_res, rejected
     K = Pxz @ recursion.spd_inverse_from_factor(tril_inverse(cs))
     x_post = x + K @ innov
     P_post = P - K @ S @ np.ascontiguousarray(K.T)
@@ -290,18 +285,10 @@ def finite(x_next, P_next, x_post, P_post):
             and np.all(np.isfinite(x_post)) and np.all(np.isfinite(P_post)))
 
 
-def _raise(status, k):
+def _raise(status, detail, k):
     """The FilterError of a status code at step k (nothing for :data:`OK`)."""
-    if status == P_NOT_PD or status == POST_NOT_PD:
-        what = "P" if status == P_NOT_PD else "the filtered P_post"
-        raise FilterError(f"filter diverged at step {k}: {what} is not positive definite "
-                          f"(no Cholesky factor for the sigma points)", k, "diverged")
-    if status == S_NOT_PD:
-        raise FilterError(f"filter diverged at step {k}: the innovation covariance S is not "
-                          f"positive definite", k, "diverged")
     if status != OK:
-        raise FilterError(recursion.failure_message(recursion.NON_FINITE, k, 0, np.nan, 0.0,
-                                                    np.nan), k, "diverged")
+        recursion.raise_failure(status, k, detail, np.nan, 0.0, np.nan)
 
 
 def _evaluate(fn, name, points, args, shape, n, m):
@@ -382,7 +369,7 @@ def step(model, parameters, weights, state, y, f_args=(), h_args=(), q_scale=1.0
         if rows.size:
             L, ok = factor(P)
             if not ok:
-                _raise(P_NOT_PD, k)
+                _raise(NOT_PD, P_MATRIX, k)
             dX = sigma_offsets(L, W.c)
             Z = _evaluate(model.h, "h", x + dX, h_args, (m,), n, m)
             dZ = np.zeros_like(Z)
@@ -391,15 +378,15 @@ def step(model, parameters, weights, state, y, f_args=(), h_args=(), q_scale=1.0
             dy = np.asarray(res(y, Z[0]), dtype=float)
             status, x_post, P_post, y_res, rejected = update(x, P, y, rows, dX, dZ, dy, W.Wm,
                                                              W.Wc, p.R, p.gate)
-            _raise(status, k)
+            _raise(status, INNOVATION_MATRIX, k)
         L, ok = factor(P_post)
         if not ok:
-            _raise(POST_NOT_PD, k)
+            _raise(NOT_PD, POSTERIOR_MATRIX, k)
         dX = sigma_offsets(L, W.c)
         FX = _evaluate(model.f, "f", x_post + dX, f_args, (n,), n, m)
         x_next, P_next = predict(FX, W.Wm, W.Wc, q_scale * p.Q + Q_extra)
     if not finite(x_next, P_next, x_post, P_post):
-        _raise(NON_FINITE, k)
+        _raise(NON_FINITE, 0, k)
     new = State(x=x_next, P=P_next, Pbar=s.Pbar, lam=s.lam, k=k + 1)
     return new, x_post, P_post, y_res, rejected
 
@@ -520,7 +507,7 @@ def _cbers2_step(kin, dss, omega0, x, P, y, u, dt, s, Wm, Wc, c, Qk, R, gate):
     loop runs): the same :func:`factor`, :func:`sigma_offsets`, :func:`update`,
     :func:`predict` in the same order, with the model's generated f and h.
 
-    Returns ``(status, x_next, P_next, x_post, P_post, y_res, rejected)``.
+    Returns ``(status, detail, x_next, P_next, x_post, P_post, y_res, rejected)``.
     """
     n, m = x.size, y.size
     rows = recursion.available_rows(y)
@@ -530,7 +517,7 @@ def _cbers2_step(kin, dss, omega0, x, P, y, u, dt, s, Wm, Wc, c, Qk, R, gate):
     if rows.size > 0:
         L, ok = factor(P)
         if not ok:
-            return P_NOT_PD, x, P, x, P, y_res, rejected
+            return NOT_PD, P_MATRIX, x, P, x, P, y_res, rejected
         dX = sigma_offsets(L, c)
         Z = np.empty((dX.shape[0], m))
         for i in range(dX.shape[0]):
@@ -542,24 +529,24 @@ def _cbers2_step(kin, dss, omega0, x, P, y, u, dt, s, Wm, Wc, c, Qk, R, gate):
         status, x_post, P_post, y_res, rejected = update(x, P, y, rows, dX, dZ, dy, Wm, Wc,
                                                          R, gate)
         if status != OK:
-            return status, x, P, x, P, y_res, rejected
+            return status, INNOVATION_MATRIX, x, P, x, P, y_res, rejected
     L, ok = factor(P_post)
     if not ok:
-        return POST_NOT_PD, x, P, x, P, y_res, rejected
+        return NOT_PD, POSTERIOR_MATRIX, x, P, x, P, y_res, rejected
     dX = sigma_offsets(L, c)
     FX = np.empty((dX.shape[0], n))
     for i in range(dX.shape[0]):
         FX[i] = _cbers2_f(kin, x_post + dX[i], u, dt, omega0)
     x_next, P_next = predict(FX, Wm, Wc, Qk)
     status = OK if finite(x_next, P_next, x_post, P_post) else NON_FINITE
-    return status, x_next, P_next, x_post, P_post, y_res, rejected
+    return status, 0, x_next, P_next, x_post, P_post, y_res, rejected
 
 
 def _loop(kin, dss, omega0, Y, U, DT, S, QS, NSUB, GQ, Q, Q_gap, R, gate, Wm, Wc, c, x, P,
           out_x, out_Pd, out_inn, out_rej, out_xp, info):
     """The record loop of :func:`run` for CBERS-2: :func:`_cbers2_step` at every
-    (sub-)step; stops at a failure with ``info = (status, step)``. ``x, P`` are advanced in
-    place."""
+    (sub-)step; stops at a failure with ``info = (status, step, detail)``. ``x, P`` are
+    advanced in place."""
     nothing = np.full(Y.shape[1], np.nan)
     for j in range(Y.shape[0]):
         for i in range(NSUB[j]):
@@ -567,10 +554,10 @@ def _loop(kin, dss, omega0, Y, U, DT, S, QS, NSUB, GQ, Q, Q_gap, R, gate, Wm, Wc
             y = Y[j] if i == 0 else nothing
             if i == 0:
                 out_xp[j] = x
-            status, x_n, P_n, x_post, P_post, y_res, rejected = _cbers2_step(
+            status, detail, x_n, P_n, x_post, P_post, y_res, rejected = _cbers2_step(
                 kin, dss, omega0, x, P, y, U[j], DT[j], S[j], Wm, Wc, c, Qk, R, gate)
             if status != OK:
-                info[0], info[1] = status, j
+                info[0], info[1], info[2] = status, j, detail
                 return
             if i == 0:
                 out_x[j] = x_post
@@ -630,7 +617,7 @@ def _run_compiled(model, parameters, weights, state, ys, f_args, h_args, q_scale
                          f"...] and h_args = [(s_k,), ...]: {exc}") from None
     loop = compiled_loop()
     x, P = np.array(state.x, dtype=float), np.array(state.P, dtype=float)
-    info = np.zeros(2, dtype=np.int64)
+    info = np.zeros(3, dtype=np.int64)
     W = weights
 
     def chunk(sl):
@@ -641,7 +628,8 @@ def _run_compiled(model, parameters, weights, state, ys, f_args, h_args, q_scale
              out.innovation[sl], out.rejected[sl], out.x_prior[sl], info)
         if info[0] != OK:
             k = state.k + sl.start + int(info[1])
-            fast.raise_with_partial(lambda: _raise(int(info[0]), k), out, k - state.k)
+            fast.raise_with_partial(lambda: _raise(int(info[0]), int(info[2]), k), out,
+                                    k - state.k)
 
     fast.in_chunks(N, chunk, progress)
     return out, State(x=x, P=P, Pbar=state.Pbar, lam=state.lam, k=state.k + N)
