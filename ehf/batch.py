@@ -18,6 +18,7 @@ Importing this module imports numba.
 from __future__ import annotations
 
 import sys
+from collections import namedtuple
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -40,63 +41,60 @@ COLUMNS = ("record", "configuration", "status", "step", "feasible_share", "nomin
                                                                    "mean_P"))
 
 
-def _loop(kin, dss, omega0, start, Y, U, S, DT, QS, NSUB, GQ, TRUTH, WIN, Q_gap,
-          job_rec, job_cfg, Q, R, hinf, second, gamma, S_bar, s_scalar, policy, margin,
-          G_is_M, eta, xi, gate, X0, P0, PBAR0, LAM0,
-          status, fail_step, sq_err, sum_P, n_feas, n_nominal, n_rej):
+#: A batch's configurations stacked along their first axis: Q, R and S_bar (C, n, n), the
+#: :data:`ehf.recursion.CONFIG` records (C,), and the initial states (C, ...).
+Configurations = namedtuple("Configurations", "Q R S_bar CFG X0 P0 PBAR0 LAM0")
+#: What the loop keeps per job: status, stop step, and the sums the summary is made of.
+Sums = namedtuple("Sums", "status fail_step sq_err sum_P n_feas n_nominal n_rej")
+
+
+def _loop(variant, start, inp, TRUTH, WIN, Q_gap, job_rec, job_cfg, C, sums):
     """Run each job ``(record job_rec[b], configuration job_cfg[b])`` to its end or its stop.
 
-    Record r is rows ``start[r]:start[r+1]`` of the stacked inputs of :func:`ehf.fast.run`
-    (``WIN`` the steps scored, ``TRUTH`` NaN where unknown); the configurations' arrays
-    are stacked along their first axis. Every step is :func:`ehf.fast._record_loop`'s,
-    operation for operation, so that the runs are the per-record path's to the bit.
-    Writes per job the status (:data:`ehf.recursion.OK` or the failure code), the step it
-    stopped at (-1 if none) and the sums the summary is made of.
+    Record r is rows ``start[r]:start[r+1]`` of the stacked inputs ``inp``
+    (:data:`ehf.fast.Inputs`; ``WIN`` the steps scored, ``TRUTH`` NaN where unknown); the
+    configurations ``C`` are stacked along their first axis. Every step is
+    :func:`ehf.fast._record_loop`'s, through the same model, step and state update, so
+    that the runs are the per-record path's to the bit. Writes per job the status
+    (:data:`ehf.recursion.OK` or the failure code), the step it stopped at (-1 if none)
+    and the sums the summary is made of (``sums``, :data:`Sums`).
     """
     n, m = N_X, N_Y
-    fv, Ff, fHf = np.empty(n), np.zeros((n, n)), np.zeros((n, n, n))
-    hv, Hf, hHf = np.empty(m), np.zeros((m, n)), np.zeros((m, n, n))
+    at = fast._model_buffers(n, m)
     nothing = np.full(m, np.nan)
     Qj = np.empty((n, n))
     x, P, Pbar, lam = np.empty(n), np.empty((n, n)), np.empty((n, n)), np.empty(n)
     ws = kernel.workspace()
     for b in range(job_rec.size):
         r, c = job_rec[b], job_cfg[b]
-        x[:] = X0[c]
-        P[:] = P0[c]
-        Pbar[:] = PBAR0[c]
-        lam[:] = LAM0[c]
-        status[b], fail_step[b] = OK, -1
+        cfg = C.CFG[c]
+        x[:] = C.X0[c]
+        P[:] = C.P0[c]
+        Pbar[:] = C.PBAR0[c]
+        lam[:] = C.LAM0[c]
+        sums.status[b], sums.fail_step[b] = OK, -1
         for j in range(start[r], start[r + 1]):
-            for i in range(NSUB[j]):
-                for a in range(n):
-                    for e in range(n):
-                        Qj[a, e] = QS[j] * Q[c, a, e] + (2 * i + 1) * GQ[j] * Q_gap[a, e]
-                y = Y[j] if i == 0 else nothing
-                fast._model(kin, dss, second[c], x, U[j], DT[j], omega0, S[j], fv, Ff, fHf,
-                            hv, Hf, hHf)
+            for i in range(inp.NSUB[j]):
+                fast.substep_Q(Qj, inp.QS[j], C.Q[c], i, inp.GQ[j], Q_gap)
+                y = inp.Y[j] if i == 0 else nothing
+                fast._model(variant, cfg.second, x, inp.U[j], inp.DT[j], inp.S[j], at)
                 code, detail, min_eig, gamma_max, g, feasible = kernel.step(
-                    ws, x, P, Pbar, lam, y, fv, Ff, fHf, hv, Hf, hHf, Qj, R[c], hinf[c],
-                    second[c], gamma[c], S_bar[c], s_scalar[c], policy[c], margin[c],
-                    G_is_M[c], eta[c], xi[c], gate[c])
+                    ws, x, P, Pbar, lam, y, at, Qj, C.R[c], C.S_bar[c], cfg)
                 if code != OK:
-                    status[b], fail_step[b] = code, j - start[r]
+                    sums.status[b], sums.fail_step[b] = code, j - start[r]
                     break
                 if i == 0:                   # what the per-record path records of step j
-                    n_feas[b] += feasible
-                    n_nominal[b] += g == gamma[c]
+                    sums.n_feas[b] += feasible
+                    sums.n_nominal[b] += g == cfg.gamma
                     for a in range(m):
-                        n_rej[b] += ws.rejected[a]
+                        sums.n_rej[b] += ws.rejected[a]
                     if WIN[j]:
                         for a in range(n):
                             d = ws.x_post[a] - TRUTH[j, a]
-                            sq_err[b, a] += d * d
-                            sum_P[b, a] += ws.PM_inv[a, a]
-                x[:] = ws.x_next
-                P[:] = ws.P_next
-                Pbar[:] = ws.Pbar_next
-                lam[:] = ws.lam_next
-            if status[b] != OK:
+                            sums.sq_err[b, a] += d * d
+                            sums.sum_P[b, a] += ws.PM_inv[a, a]
+                fast.advance(ws, x, P, Pbar, lam)
+            if sums.status[b] != OK:
                 break
 
 
@@ -140,8 +138,7 @@ def _stack_records(records, window):
 
 
 def _stack_configurations(configurations):
-    """The (Parameters, State) pairs as the loop's stacked arrays: ``(parameters, state)``,
-    each a tuple in the loop's order."""
+    """The (Parameters, State) pairs as the loop's stacked :data:`Configurations`."""
     for c, pair in enumerate(configurations):
         if not (isinstance(pair, tuple) and len(pair) == 2 and isinstance(pair[0], Parameters)
                 and isinstance(pair[1], State)):
@@ -157,18 +154,14 @@ def _stack_configurations(configurations):
                 from None
     ps = [p for p, _ in configurations]
 
-    def stack(f, dtype=float):
-        return np.ascontiguousarray([f(p) for p in ps], dtype=dtype)
+    def stack(f):
+        return np.ascontiguousarray([f(p) for p in ps], dtype=float)
 
-    parameters = (stack(lambda p: p.Q), stack(lambda p: p.R), stack(lambda p: p.hinf, np.bool_),
-                  stack(lambda p: p.second, np.bool_), stack(lambda p: p.gamma),
-                  stack(lambda p: p.S_bar), stack(lambda p: p.s_scalar),
-                  stack(lambda p: p.policy_code, np.int64), stack(lambda p: p.margin),
-                  stack(lambda p: p.G == "M", np.bool_), stack(lambda p: p.eta),
-                  stack(lambda p: p.xi), stack(lambda p: p.gate))
-    state = tuple(np.ascontiguousarray([getattr(s, f) for _, s in configurations], dtype=float)
-                  for f in ("x", "P", "Pbar", "lam"))
-    return parameters, state
+    return Configurations(
+        stack(lambda p: p.Q), stack(lambda p: p.R), stack(lambda p: p.S_bar),
+        np.ascontiguousarray(np.concatenate([p.config for p in ps])),
+        *(np.ascontiguousarray([getattr(s, f) for _, s in configurations], dtype=float)
+          for f in ("x", "P", "Pbar", "lam")))
 
 
 def _jobs(jobs, n_records, n_configurations):
@@ -245,32 +238,33 @@ def run_batch(model, records, configurations, jobs=None, window=None, workers=1)
     if J == 0:
         return pd.DataFrame({c: [] for c in COLUMNS})
     start, *stacked = _stack_records(records, window or converged_window)
-    parameters, state = _stack_configurations(configurations)
-    out = dict(status=np.zeros(J, np.int64), fail_step=np.full(J, -1, np.int64),
-               sq_err=np.zeros((J, N_X)), sum_P=np.zeros((J, N_X)),
-               n_feas=np.zeros(J, np.int64), n_nominal=np.zeros(J, np.int64),
-               n_rej=np.zeros(J, np.int64))
+    Y, U, S, DT, QS, NSUB, GQ, TRUTH, WIN = stacked
+    inp = fast.Inputs(Y, U, S, DT, QS, NSUB, GQ)
+    C = _stack_configurations(configurations)
+    sums = Sums(np.zeros(J, np.int64), np.full(J, -1, np.int64), np.zeros((J, N_X)),
+                np.zeros((J, N_X)), np.zeros(J, np.int64), np.zeros(J, np.int64),
+                np.zeros(J, np.int64))
     rec, cfg = np.ascontiguousarray(jobs[:, 0]), np.ascontiguousarray(jobs[:, 1])
-    kin, dss = fast.KINEMATICS[model.kinematics], fast.DSS[model.dss]
-    Q_gap = tuning.gap_rate_weight()
+    variant = fast.variant_code(model)
+    Q_gap = np.ascontiguousarray(tuning.gap_rate_weight())
     size = max(1, min(CHUNK_JOBS, -(-J // int(workers))))   # every thread gets a chunk
 
     def chunk(lo):
         sl = slice(lo, min(J, lo + size))
-        _batch_loop(kin, dss, float(model.omega0), start, *stacked, Q_gap, rec[sl], cfg[sl],
-                    *parameters, *state, *(v[sl] for v in out.values()))
+        _batch_loop(variant, start, inp, TRUTH, WIN, Q_gap, rec[sl], cfg[sl], C,
+                    Sums(*(v[sl] for v in sums)))
 
     with ThreadPoolExecutor(int(workers)) as pool:
         list(pool.map(chunk, range(0, J, size)))
-    win = stacked[-1]
-    scored = np.array([np.count_nonzero(win[start[r]:start[r + 1]])
+    scored = np.array([np.count_nonzero(WIN[start[r]:start[r + 1]])
                        for r in range(len(records))])
-    return _summary(jobs, np.diff(start)[rec], scored[rec], out)
+    return _summary(jobs, np.diff(start)[rec], scored[rec], sums)
 
 
-def _summary(jobs, steps, scored, out):
+def _summary(jobs, steps, scored, sums):
     """The loop's sums as one row per job: shares over the ``steps`` of each job's record,
     means over its ``scored`` steps, as :func:`ehf.metrics.error_metrics` takes them."""
+    out = sums._asdict()
     ok = out["status"] == OK
 
     def unless_stopped(v):

@@ -19,6 +19,7 @@ The directories of other sources left beside it are removed once unused for
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import os
@@ -26,19 +27,19 @@ import re
 import sys
 import tempfile
 import time
+from collections import namedtuple
 from pathlib import Path
 
 import numpy as np
 import numba
-from numba.extending import overload, register_jitable
 
 from . import _generated as gen
-from . import kernel, recursion
+from . import kernel, loop, recursion
 from .cbers2 import Cbers2Model, N_X, N_Y
 from .recursion import OK, FilterError, RunResult
 
-#: Steps per compiled call: bounds the time between progress reports.
-CHUNK = 4096
+#: Steps per compiled call (:data:`ehf.loop.CHUNK`).
+CHUNK = loop.CHUNK
 
 
 # ---------------------------------------------------------------- where the cache lives
@@ -185,25 +186,7 @@ def _jit(fn, nrt=True):
 
 
 # ---------------------------------------------------------------- the compiled pieces
-# The compiled UKF and MEKF (ehf.ukf, ehf.mekf) call functions of ehf.recursion: they are
-# compiled as they stand, except the Cholesky factor and triangular inverse, whose LAPACK
-# calls through numba cost more than the loops at this size.
-
-@overload(recursion.cholesky, jit_options={"nogil": True})
-def _cholesky_loops(a):
-    """Compiled :func:`ehf.recursion.cholesky`: :func:`ehf.recursion.cholesky_by_loops`."""
-    return recursion.cholesky_by_loops
-
-
-@overload(recursion.tril_inverse, jit_options={"nogil": True})
-def _tril_inverse_loops(L):
-    """Compiled :func:`ehf.recursion.tril_inverse`: :func:`ehf.recursion.tril_inverse_by_loops`."""
-    return recursion.tril_inverse_by_loops
-
-
-for _kernel in recursion.KERNELS:
-    if _kernel not in (recursion.cholesky, recursion.tril_inverse):
-        register_jitable(nogil=True)(_kernel)
+# The functions of ehf.recursion that compiled code calls are registered by ehf.kernel.
 
 # The model functions, compiled, and one dispatcher per role that picks the variant by an
 # integer code. The loop calls these globals rather than taking functions as arguments,
@@ -224,84 +207,130 @@ _h_p, _H_p, _hH_p = (_jit(getattr(gen, n), nrt=False)
 
 
 @functools.partial(_jit, nrt=False)
-def _model(kin, dss, second, x, u, dt, omega0, s, fv, Ff, fHf, hv, Hf, hHf):
-    """Evaluate f, F, h, H (and their Hessians when ``second``) of the chosen variant.
+def _model(variant, second, x, u, dt, s, at):
+    """Evaluate f, F, h, H (and their Hessians when ``second``) of the model ``variant``
+    ``(kinematics code, DSS code, omega0)`` at ``x`` into the buffers ``at``
+    (:class:`ehf.recursion.ModelAt`).
 
     The generated functions write every structurally non-zero entry, with no branches, so
     a caller zeroes the matrices once, when it makes them, not at every step."""
+    kin, dss, omega0 = variant
     if kin == 0:
-        _f_d(x, u, dt, omega0, fv)
-        _F_d(x, u, dt, omega0, Ff)
+        _f_d(x, u, dt, omega0, at.fx)
+        _F_d(x, u, dt, omega0, at.F)
     else:
-        _f_p(x, u, dt, omega0, fv)
-        _F_p(x, u, dt, omega0, Ff)
+        _f_p(x, u, dt, omega0, at.fx)
+        _F_p(x, u, dt, omega0, at.F)
     if dss == 0:
-        _h_c(x, s, hv)
-        _H_c(x, s, Hf)
+        _h_c(x, s, at.hx)
+        _H_c(x, s, at.H)
     else:
-        _h_p(x, s, hv)
-        _H_p(x, s, Hf)
+        _h_p(x, s, at.hx)
+        _H_p(x, s, at.H)
     if second:
         if kin == 0:
-            _fH_d(x, u, dt, omega0, fHf)
+            _fH_d(x, u, dt, omega0, at.fH)
         else:
-            _fH_p(x, u, dt, omega0, fHf)
+            _fH_p(x, u, dt, omega0, at.fH)
         if dss == 0:
-            _hH_c(x, s, hHf)
+            _hH_c(x, s, at.hH)
         else:
-            _hH_p(x, s, hHf)
+            _hH_p(x, s, at.hH)
+
+
+#: A record's per-step inputs as the compiled loops take them: measurements (N, 4), gyro
+#: (N, 3), sun vector (N, 3), sub-step interval (N,), and the step plan of
+#: :func:`ehf.recursion.step_plan` (Q scale, sub-steps, gap weight; each (N,)).
+Inputs = namedtuple("Inputs", "Y U S DT QS NSUB GQ")
+#: A filter's weights: Q and R, the gap's rate weight ``Q_gap`` and Eq. 15's ``S_bar``.
+Weights = namedtuple("Weights", "Q Q_gap R S_bar")
+#: The arrays of a :class:`~ehf.recursion.RunResult`, as the compiled loop writes them.
+Outputs = namedtuple("Outputs", [f.name for f in dataclasses.fields(RunResult)])
+
+
+@functools.partial(_jit, nrt=False)
+def substep_Q(Qj, QS_j, Q, i, GQ_j, Q_gap):
+    """``Qj = QS_j Q + (2i + 1) GQ_j Q_gap``: sub-step i's process weight
+    (:func:`ehf.recursion.step_plan`)."""
+    n = Q.shape[0]
+    for a in range(n):
+        for b in range(n):
+            Qj[a, b] = QS_j * Q[a, b] + (2 * i + 1) * GQ_j * Q_gap[a, b]
+
+
+@functools.partial(_jit, nrt=False)
+def advance(ws, x, P, Pbar, lam):
+    """Take the next state from the step's buffers ``ws`` (loops: cheaper than slices)."""
+    n = x.shape[0]
+    for a in range(n):
+        x[a] = ws.x_next[a]
+        lam[a] = ws.lam_next[a]
+        for b in range(n):
+            P[a, b] = ws.P_next[a, b]
+            Pbar[a, b] = ws.Pbar_next[a, b]
+
+
+def model_buffers(n, m):
+    """Buffers for the model's values at a step (:class:`ehf.recursion.ModelAt`), zeroed
+    once (:func:`_model`)."""
+    return recursion.ModelAt(np.empty(n), np.zeros((n, n)), np.zeros((n, n, n)), np.empty(m),
+                             np.zeros((m, n)), np.zeros((m, n, n)))
+
+
+_model_buffers = _jit(model_buffers)
 
 
 @_jit
-def _record_loop(kin, dss, omega0, Y, U, S, DT, QS, NSUB, GQ, Q, Q_gap, R, hinf, second, gamma,
-                 S_bar, s_scalar, policy, margin, G_is_M, eta, xi, gate, x, P, Pbar, lam, k0,
-                 out_x, out_Pd, out_min, out_gmax, out_gused, out_feas, out_inn, out_rej, out_xp,
-                 info):
-    """One chunk of a record: the model, then :func:`ehf.recursion.step`, at every step.
+def _record_loop(variant, inp, W, CFG, x, P, Pbar, lam, k0, out, info):
+    """One chunk of a record: the model, then :func:`ehf.kernel.step`, at every step.
 
-    Step j propagates in ``NSUB[j]`` sub-steps of ``DT[j]`` (the first with the
-    measurement, the others without); sub-step i uses ``QS[j] Q + (2i + 1) GQ[j] Q_gap``
-    (:func:`ehf.recursion.step_plan`). The state arrays
-    ``x, P, Pbar, lam`` are advanced in place; a failure stops the loop with
-    ``info = (status, step, detail, min_eig, gamma_max)``.
+    Step j propagates in ``inp.NSUB[j]`` sub-steps of ``inp.DT[j]`` (the first with the
+    measurement, the others without), each with :func:`substep_Q`'s weight. ``CFG`` is
+    :attr:`ehf.recursion.Parameters.config`. The state arrays ``x, P, Pbar, lam`` are
+    advanced in place; the steps are written to ``out`` (:data:`Outputs`). A failure stops
+    the loop with ``info = (status, step, detail, min_eig, gamma_max)``.
     """
     n, m = N_X, N_Y
-    fv, Ff, fHf = np.empty(n), np.zeros((n, n)), np.zeros((n, n, n))
-    hv, Hf, hHf = np.empty(m), np.zeros((m, n)), np.zeros((m, n, n))
+    cfg = CFG[0]
+    at = _model_buffers(n, m)
     nothing = np.full(m, np.nan)
     Qj = np.empty((n, n))
     ws = kernel.workspace()
-    for j in range(Y.shape[0]):
-        for i in range(NSUB[j]):
-            for a in range(n):
-                for b in range(n):
-                    Qj[a, b] = QS[j] * Q[a, b] + (2 * i + 1) * GQ[j] * Q_gap[a, b]
-            y = Y[j] if i == 0 else nothing
-            _model(kin, dss, second, x, U[j], DT[j], omega0, S[j], fv, Ff, fHf, hv, Hf, hHf)
+    for j in range(inp.Y.shape[0]):
+        for i in range(inp.NSUB[j]):
+            substep_Q(Qj, inp.QS[j], W.Q, i, inp.GQ[j], W.Q_gap)
+            y = inp.Y[j] if i == 0 else nothing
+            _model(variant, cfg.second, x, inp.U[j], inp.DT[j], inp.S[j], at)
             status, detail, min_eig, gamma_max, g, feasible = kernel.step(
-                ws, x, P, Pbar, lam, y, fv, Ff, fHf, hv, Hf, hHf, Qj, R, hinf, second, gamma,
-                S_bar, s_scalar, policy, margin, G_is_M, eta, xi, gate)
+                ws, x, P, Pbar, lam, y, at, Qj, W.R, W.S_bar, cfg)
             if status != OK:
                 info[0], info[1], info[2], info[3], info[4] = (status, k0 + j, detail, min_eig,
                                                               gamma_max)
                 return
             if i == 0:
                 for a in range(n):
-                    out_xp[j, a] = x[a]
-                    out_x[j, a] = ws.x_post[a]
-                    out_Pd[j, a] = ws.PM_inv[a, a]
-                out_min[j], out_gmax[j], out_gused[j], out_feas[j] = (min_eig, gamma_max, g,
-                                                                      feasible)
+                    out.x_prior[j, a] = x[a]
+                    out.x[j, a] = ws.x_post[a]
+                    out.P_diag[j, a] = ws.PM_inv[a, a]
+                out.eq15_min_eig[j], out.gamma_max[j] = min_eig, gamma_max
+                out.gamma_used[j], out.feasible[j] = g, feasible
                 for a in range(m):
-                    out_inn[j, a] = ws.y_full[a]
-                    out_rej[j, a] = ws.rejected[a]
-            for a in range(n):                 # the next state (loops: cheaper than slices)
-                x[a] = ws.x_next[a]
-                lam[a] = ws.lam_next[a]
-                for b in range(n):
-                    P[a, b] = ws.P_next[a, b]
-                    Pbar[a, b] = ws.Pbar_next[a, b]
-    info[0], info[1] = OK, k0 + Y.shape[0]
+                    out.innovation[j, a] = ws.y_full[a]
+                    out.rejected[j, a] = ws.rejected[a]
+            advance(ws, x, P, Pbar, lam)
+    info[0], info[1] = OK, k0 + inp.Y.shape[0]
+
+
+def variant_code(model):
+    """The compiled loops' code of a CBERS-2 model variant: ``(kinematics, DSS, omega0)``."""
+    return (KINEMATICS[model.kinematics], DSS[model.dss], float(model.omega0))
+
+
+def weights(parameters, Q_gap):
+    """The :data:`Weights` of ``parameters`` (contiguous, as the compiled loops read them)."""
+    p = parameters
+    return Weights(np.ascontiguousarray(p.Q), np.ascontiguousarray(Q_gap),
+                   np.ascontiguousarray(p.R), np.ascontiguousarray(p.S_bar))
 
 
 def run(model, parameters, state, Y, U, S, DT, q_scale=None, substeps=None, gap_q=None,
@@ -360,54 +389,27 @@ def run(model, parameters, state, Y, U, S, DT, q_scale=None, substeps=None, gap_
     x, P, Pbar, lam = (np.array(v, dtype=float) for v in (state.x, state.P, state.Pbar, state.lam))
     info = np.zeros(5)
     p = parameters
-    setup = (np.ascontiguousarray(p.Q), Q_gap, np.ascontiguousarray(p.R), p.hinf, p.second,
-             p.gamma,
-             np.ascontiguousarray(p.S_bar), p.s_scalar, p.policy_code, p.margin,
-             p.G == "M", p.eta, p.xi, p.gate)
+    variant, W = variant_code(model), weights(p, Q_gap)
 
     def chunk(sl):
-        _record_loop(KINEMATICS[model.kinematics], DSS[model.dss], model.omega0, Y[sl], U[sl],
-                     S[sl], DT[sl], QS[sl], NSUB[sl], GQ[sl], *setup, x, P, Pbar, lam,
-                     state.k + sl.start,
-                     out.x[sl], out.P_diag[sl], out.eq15_min_eig[sl], out.gamma_max[sl],
-                     out.gamma_used[sl], out.feasible[sl], out.innovation[sl],
-                     out.rejected[sl], out.x_prior[sl], info)
+        _record_loop(variant, Inputs(Y[sl], U[sl], S[sl], DT[sl], QS[sl], NSUB[sl], GQ[sl]), W,
+                     p.config, x, P, Pbar, lam, state.k + sl.start,
+                     Outputs(*(getattr(out, f)[sl] for f in Outputs._fields)), info)
         if int(info[0]) != OK:
             k = int(info[1])
-            raise_with_partial(lambda: recursion.raise_failure(
+            loop.raise_with_partial(lambda: recursion.raise_failure(
                 int(info[0]), k, int(info[2]), info[3], p.gamma, info[4]), out, k - state.k)
 
-    in_chunks(N, chunk, progress)
+    loop.in_chunks(N, chunk, progress)
     return out, recursion.State(x=x, P=P, Pbar=Pbar, lam=lam, k=state.k + N)
 
 
-def in_chunks(N, run_chunk, progress=None):
-    """``run_chunk(sl)`` on consecutive slices of at most :data:`CHUNK` of ``N`` steps, with
-    ``progress(k, N)`` before each and at the end: how the compiled loops of this module,
-    :mod:`ehf.ukf` and :mod:`ehf.mekf` are driven."""
-    for start in range(0, N, CHUNK):
-        if progress is not None:
-            progress(start, N)
-        run_chunk(slice(start, min(N, start + CHUNK)))
-    if progress is not None:
-        progress(N, N)
-
-
-def raise_with_partial(fail, out, done):
-    """Call ``fail()``, which raises a :class:`~ehf.recursion.FilterError`, and attach to it
-    what the run recorded before it stopped: ``out.head(done)``."""
-    try:
-        fail()
-    except FilterError as exc:
-        exc.partial = out.head(done)
-        raise
-
-
 @functools.partial(_jit, nrt=False)
-def _residual_loop(kin, dss, omega0, X, Y, U, S, DT, out_w, out_v, fv, hv):
+def _residual_loop(variant, X, Y, U, S, DT, out_w, out_v, fv, hv):
     """``w_k = x_k+1 - f(x_k, u_k)`` and ``v_k = y_k - h(x_k)`` along the states X
     (``fv``, ``hv``: scratch of n and m)."""
     n, m = N_X, N_Y
+    kin, dss, omega0 = variant
     for j in range(X.shape[0]):
         if kin == 0:
             _f_d(X[j], U[j], DT[j], omega0, fv)
@@ -433,6 +435,5 @@ def disturbances(model, truth, Y, U, S, DT):
     """
     X, Y, U, S, DT = (np.ascontiguousarray(a, dtype=float) for a in (truth, Y, U, S, DT))
     w, v = np.empty_like(X), np.empty_like(Y)
-    _residual_loop(KINEMATICS[model.kinematics], DSS[model.dss], model.omega0, X, Y, U, S, DT,
-                   w, v, np.empty(N_X), np.empty(N_Y))
+    _residual_loop(variant_code(model), X, Y, U, S, DT, w, v, np.empty(N_X), np.empty(N_Y))
     return w, v

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import recursion
+from . import loop, recursion
 from .recursion import (DEFAULT_MARGIN, G_CHOICES, GATE, PAPER_ETA, PAPER_LAMBDA0, PAPER_XI,
                         POLICIES, FilterError, Parameters, RunResult, State)
 
@@ -74,16 +74,13 @@ def step(model, parameters, state, y, f_args=(), h_args=(), q_scale=1.0, Q_extra
         none = np.zeros((0, 0, 0))
         fH = np.asarray(values["f_hessians"][0], dtype=float) if p.second else none
         hH = np.asarray(values["h_hessians"][0], dtype=float) if p.second else none
-        (status, detail, x_next, P_next, Pbar_next, lam_next, x_post, P_post, y_res, min_eig,
-         gamma_max, g, feasible, rejected) = recursion.step(
-            x, s.P, s.Pbar, s.lam, y, fx, F, fH, hx, H, hH, q_scale * p.Q + Q_extra, p.R,
-            p.hinf, p.second, p.gamma, p.S_bar, p.s_scalar, p.policy_code, p.margin, p.G == "M",
-            p.eta, p.xi, p.gate)
-    if status != recursion.OK:
-        recursion.raise_failure(status, s.k, detail, min_eig, p.gamma, gamma_max)
-    new = State(x=x_next, P=P_next, Pbar=Pbar_next, lam=lam_next, k=s.k + 1)
-    return (new, x_post, P_post, y_res, float(min_eig), float(gamma_max), float(g),
-            bool(feasible), rejected)
+        out = recursion.step(x, s.P, s.Pbar, s.lam, y, recursion.ModelAt(fx, F, fH, hx, H, hH),
+                             q_scale * p.Q + Q_extra, p.R, p.S_bar, p.config[0])
+    if out.status != recursion.OK:
+        recursion.raise_failure(out.status, s.k, out.detail, out.min_eig, p.gamma, out.gamma_max)
+    new = State(x=out.x_next, P=out.P_next, Pbar=out.Pbar_next, lam=out.lam_next, k=s.k + 1)
+    return (new, out.x_post, out.P_post, out.y_res, float(out.min_eig), float(out.gamma_max),
+            float(out.gamma_used), bool(out.feasible), out.rejected)
 
 
 def run(model, parameters, state, ys, f_args=None, h_args=None, q_scale=None, substeps=None,
@@ -124,26 +121,22 @@ def run(model, parameters, state, ys, f_args=None, h_args=None, q_scale=None, su
     N = ys.shape[0]
     nothing = np.full(parameters.m, np.nan)
     out = RunResult.empty(N, parameters.n, parameters.m)
-    every = max(1, N // 50)
-    for k in range(N):
-        if progress is not None and k % every == 0:
-            progress(k, N)
-        out.x_prior[k] = state.x
-        try:
-            (state, out.x[k], P_post, out.innovation[k], out.eq15_min_eig[k], out.gamma_max[k],
-             out.gamma_used[k], out.feasible[k], out.rejected[k]) = step(
-                model, parameters, state, ys[k], f_args[k], h_args[k], q_scale[k],
-                gap_q[k] * Q_gap)
-            for i in range(1, substeps[k]):
-                state = step(model, parameters, state, nothing, f_args[k], h_args[k],
-                             q_scale[k], (2 * i + 1) * gap_q[k] * Q_gap)[0]
-        except FilterError as exc:
-            exc.partial = out.head(k)
-            raise
+    now = [state]
+
+    def first(k):
+        out.x_prior[k] = now[0].x
+        (now[0], out.x[k], P_post, out.innovation[k], out.eq15_min_eig[k], out.gamma_max[k],
+         out.gamma_used[k], out.feasible[k], out.rejected[k]) = step(
+            model, parameters, now[0], ys[k], f_args[k], h_args[k], q_scale[k],
+            gap_q[k] * Q_gap)
         out.P_diag[k] = np.diag(P_post)
-    if progress is not None:
-        progress(N, N)
-    return out, state
+
+    def rest(k, i):
+        now[0] = step(model, parameters, now[0], nothing, f_args[k], h_args[k], q_scale[k],
+                      (2 * i + 1) * gap_q[k] * Q_gap)[0]
+
+    loop.drive(N, substeps, out, first, rest, progress)
+    return out, now[0]
 
 
 class EKF(recursion.HoldsState):
@@ -273,7 +266,7 @@ class SOEHF(EHF):
         ``"I"`` the identity (``docs/model.md``).
     """
 
-    def __init__(self, model, x0, P0, Q, R, gamma, eta=PAPER_ETA, xi=PAPER_XI,
+    def __init__(self, model, x0, P0, Q, R, gamma, *, eta=PAPER_ETA, xi=PAPER_XI,
                  lambda0=PAPER_LAMBDA0, Pbar0=None, S_bar=None, G=G_CHOICES[0],
                  infeasible=POLICIES[0], margin=DEFAULT_MARGIN, gate=GATE):
         self._setup(model, Parameters(Q=Q, R=R, hinf=True, second=True, gamma=gamma,

@@ -463,7 +463,7 @@ class WorstCase:
         return self.J_max / self.bound
 
 
-def adversarial_disturbances(F, H, Q, R, P0, gamma, N, S_bar=None, estimate="predicted",
+def adversarial_disturbances(F, H, Q, R, P0, gamma, N, *, S_bar=None, estimate="predicted",
                              missing=None, starts=3, iterations=10, seed=0):
     """The disturbance sequence that maximises J for the linear filter at ``gamma``.
 

@@ -30,12 +30,14 @@ from __future__ import annotations
 from collections import namedtuple
 
 import numpy as np
-from numba.extending import register_jitable
+from numba.extending import overload, register_jitable
+
+from . import recursion
 
 from .cbers2 import N_X, N_Y
-from .recursion import (BOUND, EQ13_MATRIX, EQ15_FAILED, EQ15_MATRIX, GUARD, GUARDED,
-                        INFORMATION_MATRIX, NON_FINITE, NOT_PD, OK, P_MATRIX, R_MATRIX, RAISE,
-                        gate_rejects)
+from .recursion import (EQ13_MATRIX, EQ15_FAILED, EQ15_MATRIX, GUARD, GUARDED,
+                        INFORMATION_MATRIX, NON_FINITE, NOT_PD, OK, P_MATRIX, R_MATRIX, STOP,
+                        eq15_policy, gate_rejects)
 
 #: How the step's functions are compiled: without numba's reference counting (``_nrt=False``).
 #: They only index buffers made by :func:`workspace` and the caller, so they need none, and
@@ -44,6 +46,27 @@ from .recursion import (BOUND, EQ13_MATRIX, EQ15_FAILED, EQ15_MATRIX, GUARD, GUA
 #: Such a function must not return an array to a caller that counts references (that
 #: caller would release a reference it was never given); none here returns one.
 jitable = register_jitable(nogil=True, _nrt=False)
+
+# The functions of ehf.recursion that compiled code calls (the policy and gate rules here;
+# the compiled UKF and MEKF call more) are registered once, here: compiled as they stand,
+# except the Cholesky factor and triangular inverse, whose LAPACK calls through numba cost
+# more than the loops at this size.
+
+@overload(recursion.cholesky, jit_options={"nogil": True})
+def _cholesky_loops(a):
+    """Compiled :func:`ehf.recursion.cholesky`: :func:`ehf.recursion.cholesky_by_loops`."""
+    return recursion.cholesky_by_loops
+
+
+@overload(recursion.tril_inverse, jit_options={"nogil": True})
+def _tril_inverse_loops(L):
+    """Compiled :func:`ehf.recursion.tril_inverse`: :func:`ehf.recursion.tril_inverse_by_loops`."""
+    return recursion.tril_inverse_by_loops
+
+
+for _fn in recursion.KERNELS:
+    if _fn not in (recursion.cholesky, recursion.tril_inverse):
+        register_jitable(nogil=True)(_fn)
 
 #: Laguerre iterations :func:`smallest_eigenvalue` makes before it asks LAPACK (3 to 5 do
 #: on the shipped records).
@@ -65,16 +88,15 @@ def workspace():
     """The buffers of :func:`step` for n = 6 states and m = 4 measurements."""
     n, m = N_X, N_Y
     return Workspace(
-        np.empty(m, np.int64), np.empty(m), np.empty(m), np.zeros(m, np.bool_),
-        np.zeros((m, n)), np.zeros((m, m)), np.zeros((m, m)), np.zeros((n, n)),
-        np.zeros((n, n)),
-        np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)),
-        np.zeros((n, n)),
-        np.zeros((n, m)), np.zeros((n, m)), np.zeros(n), np.zeros(n), np.zeros(n),
-        np.zeros((n, n)), np.zeros((n, n)),
-        np.zeros(m), np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros(n),
-        np.zeros((n, n)),
-        np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros(n))
+        rows=np.empty(m, np.int64), y_res=np.empty(m), y_full=np.empty(m),
+        rejected=np.zeros(m, np.bool_), H_k=np.zeros((m, n)), R_k=np.zeros((m, m)),
+        R_inv=np.zeros((m, m)), L=np.zeros((n, n)), L_inv=np.zeros((n, n)),
+        P_inv=np.zeros((n, n)), A=np.zeros((n, n)), A_factor_inv=np.zeros((n, n)),
+        E=np.zeros((n, n)), PM_inv=np.zeros((n, n)), HtRinv=np.zeros((n, m)),
+        K=np.zeros((n, m)), Ky=np.zeros(n), x_post=np.zeros(n), x_next=np.zeros(n),
+        T=np.zeros((n, n)), P_next=np.zeros((n, n)), r=np.zeros(m), FFt=np.zeros((n, n)),
+        rhs=np.zeros(n), lam_next=np.zeros(n), Pl=np.zeros(n), Pbar_next=np.zeros((n, n)),
+        W=np.zeros((n, n)), d=np.zeros(n), c=np.zeros(n), w=np.zeros(n))
 
 
 # ----------------------------------------------------------------------------- linear algebra
@@ -296,12 +318,15 @@ def lapack_smallest(A):
 # ----------------------------------------------------------------------------- the step
 
 @jitable
-def select_rows(y, hx, H, hH, R, P, Pbar, second, gate, rows, y_res, rejected, H_k, R_k):
-    """The rows in use: present (not NaN) and passed by the gate; their residual ``y~``
-    (Eq. 11, with the second-order term when ``second``), and ``H_k``, ``R_k``. Returns
-    their number q. :func:`ehf.recursion.available_rows`, :func:`~ehf.recursion.residual`
-    and :func:`~ehf.recursion.innovation_gate`."""
+def select_rows(ws, y, at, R, P, Pbar, second, gate):
+    """The rows in use: present (not NaN) and passed by the gate, into ``ws.rows``; their
+    residual ``y~`` (Eq. 11, with the second-order term when ``second``) into ``ws.y_res``,
+    the gate's flags into ``ws.rejected``, and ``ws.H_k``, ``ws.R_k``. Returns their number
+    q. :func:`ehf.recursion.available_rows`, :func:`~ehf.recursion.residual` and
+    :func:`~ehf.recursion.innovation_gate`."""
     n, m = N_X, N_Y
+    hx, H, hH = at.hx, at.H, at.hH
+    rows, y_res, rejected, H_k, R_k = ws.rows, ws.y_res, ws.rejected, ws.H_k, ws.R_k
     q = 0
     for r in range(m):
         rejected[r] = False
@@ -489,16 +514,18 @@ def matrix_vector(M, v, out):
 
 
 @jitable
-def multiplier(F, Pl, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res, q, r, w, rhs, FFt,
-               L, lam_next):
+def multiplier(ws, F, lam, g, S_bar, G_is_M, xi, q):
     """Eq. 13: ``lam_k+1 = (F F^T + xi I)^-1 F (G_k lam_k - H_k^T R^-1 y~_k)``, with
     ``G_k = M_k = I - g S_bar P + H^T R^-1 H P`` or I; False where ``F F^T + xi I`` has no
     Cholesky factor. :func:`ehf.recursion.multiplier`.
 
     ``M_k lam_k`` is had from vectors, as ``lam + H^T R^-1 (H Pl) - g S_bar Pl`` with
-    ``Pl = P_k lam_k`` (which Eq. 14 uses too): the matrix ``M_k`` is never formed (``r``
-    is scratch)."""
+    ``Pl = P_k lam_k`` (``ws.Pl``, which Eq. 14 uses too): the matrix ``M_k`` is never
+    formed. Reads ``ws.HtRinv``, ``ws.H_k`` and ``ws.y_res``; the result is ``ws.lam_next``
+    (``ws.r``, ``ws.w``, ``ws.rhs``, ``ws.FFt`` and ``ws.L`` are scratch)."""
     n = N_X
+    Pl, HtRinv, H_k, y_res, lam_next = ws.Pl, ws.HtRinv, ws.H_k, ws.y_res, ws.lam_next
+    r, w, rhs, FFt, L = ws.r, ws.w, ws.rhs, ws.FFt, ws.L
     for b in range(q):                       # r = H P lam - y~ (G = M), or -y~
         r[b] = -y_res[b]
     if G_is_M:
@@ -544,38 +571,39 @@ def quadratic_error(eta, Pbar, Pl, Pbar_next):
 
 
 @jitable
-def step(ws, x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma, S_bar,
-         s_scalar, policy, margin, G_is_M, eta, xi, gate):
+def step(ws, x, P, Pbar, lam, y, at, Q, R, S_bar, cfg):
     """One step of Eqs. 10-15: :func:`ehf.recursion.step` into the buffers ``ws``.
 
-    Takes the arguments of :func:`ehf.recursion.step` and returns ``(status, detail,
-    min_eig, gamma_max, gamma_used, feasible)``. The rest of what that function returns is
-    left in ``ws``: ``x_next``, ``P_next``, ``Pbar_next`` and ``lam_next`` (where ``second``;
-    else ``Pbar`` and ``lam`` carry over), ``x_post``, ``PM_inv``, ``y_full`` and ``rejected``.
+    Takes the arguments of :func:`ehf.recursion.step` (``at`` a
+    :class:`~ehf.recursion.ModelAt`, ``cfg`` a record of :data:`ehf.recursion.CONFIG`) and
+    returns ``(status, detail, min_eig, gamma_max, gamma_used, feasible)``. The rest of
+    what that function returns is left in ``ws``: ``x_next``, ``P_next``, ``Pbar_next`` and
+    ``lam_next`` (where ``second``; else ``Pbar`` and ``lam`` carry over), ``x_post``,
+    ``PM_inv``, ``y_full`` and ``rejected``.
     """
     n, m = N_X, N_Y
     nan = np.nan
-    (rows, y_res, y_full, rejected, H_k, R_k, R_inv, L, L_inv, P_inv, A, A_factor_inv, E,
-     PM_inv, HtRinv, K, Ky, x_post, x_next, T, P_next, r, FFt, rhs, lam_next, Pl,
-     Pbar_next, W, d, c, w) = ws
-    q = select_rows(y, hx, H, hH, R, P, Pbar, second, gate, rows, y_res, rejected, H_k, R_k)
+    F, hinf, second, gamma, s_scalar = at.F, cfg.hinf, cfg.second, cfg.gamma, cfg.s_scalar
+    L, L_inv, A, A_factor_inv, E, PM_inv, HtRinv, K = (ws.L, ws.L_inv, ws.A, ws.A_factor_inv,
+                                                       ws.E, ws.PM_inv, ws.HtRinv, ws.K)
+    q = select_rows(ws, y, at, R, P, Pbar, second, cfg.gate)
     if not hinf:                                                               # the EKF
         if not factor(P, n, L):
             return NOT_PD, P_MATRIX, nan, nan, 0.0, False
         # E holds H P H^T + R and R_inv its inverse here: the buffers of the H-infinity rungs
         # that this rung does not use
-        if not covariance_form(P, q, H_k, R_k, T, E, L, L_inv, R_inv, K, PM_inv):
+        if not covariance_form(P, q, ws.H_k, ws.R_k, ws.T, E, L, L_inv, ws.R_inv, K, PM_inv):
             return NOT_PD, R_MATRIX, nan, nan, 0.0, False
         min_eig, gamma_max, g, feasible = nan, nan, 0.0, True
     else:
         if q > 0:
-            if not factor(R_k, q, L):
+            if not factor(ws.R_k, q, L):
                 return NOT_PD, R_MATRIX, nan, nan, 0.0, False
-            invert_factor(L, q, L_inv, R_inv)
+            invert_factor(L, q, L_inv, ws.R_inv)
         if not factor(P, n, L):
             return NOT_PD, P_MATRIX, nan, nan, 0.0, False
-        invert_factor(L, n, L_inv, P_inv)
-        information(P_inv, H_k, R_inv, q, HtRinv, A)
+        invert_factor(L, n, L_inv, ws.P_inv)
+        information(ws.P_inv, ws.H_k, ws.R_inv, q, HtRinv, A)
         # A's factor is made only where it is used. With S_bar = s I, Eq. 15 needs none,
         # and where a g > 0 is used, the factor of E = A - g S_bar proves A positive
         # definite (A = E + g S_bar); only where it is not had is A factored, to use A^-1
@@ -586,20 +614,17 @@ def step(ws, x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma
             if status != OK:
                 return status, INFORMATION_MATRIX * (status == NOT_PD), nan, nan, 0.0, False
         min_eig, gamma_max = eq15_check(A, A_factor_inv, gamma, S_bar, s_scalar,
-                                        W, T, d, c)                           # (15)
+                                        ws.W, ws.T, ws.d, ws.c)                  # (15)
         feasible = min_eig > 0.0
-        g = gamma
-        if policy == GUARDED:
-            if not shifted_factor_exists(P_inv, gamma * (1.0 + 1.0 / GUARD), S_bar, E):
-                g = 0.0
-        elif not feasible:
-            if policy == RAISE:
-                if later:
-                    status = information_factor(A, L, A_factor_inv)
-                    if status != OK:
-                        return status, INFORMATION_MATRIX * (status == NOT_PD), nan, nan, 0.0, False
-                return EQ15_FAILED, 0, min_eig, gamma_max, gamma, False
-            g = margin * gamma_max if policy == BOUND else 0.0
+        prior_ok = (cfg.policy != GUARDED
+                    or shifted_factor_exists(ws.P_inv, gamma * (1.0 + 1.0 / GUARD), S_bar, E))
+        g = eq15_policy(cfg.policy, feasible, prior_ok, gamma, gamma_max, cfg.margin)
+        if g == STOP:
+            if later:
+                status = information_factor(A, L, A_factor_inv)
+                if status != OK:
+                    return status, INFORMATION_MATRIX * (status == NOT_PD), nan, nan, 0.0, False
+            return EQ15_FAILED, 0, min_eig, gamma_max, gamma, False
         if g > 0.0 and shifted_factor_exists(A, g, S_bar, E):
             invert_factor(E, n, L_inv, PM_inv)                                 # P_k M_k^-1
         else:
@@ -616,25 +641,25 @@ def step(ws, x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma
                 for j in range(n):
                     v += PM_inv[i, j] * HtRinv[j, b]
                 K[i, b] = v
-    predicted_state(x, fx, F, fH, Pbar, K, y_res, q, second, Ky, x_post, x_next)  # (11)
+    predicted_state(x, at.fx, F, at.fH, Pbar, K, ws.y_res, q, second, ws.Ky, ws.x_post,
+                    ws.x_next)                                                 # (11)
     if second:
-        matrix_vector(P, lam, Pl)                                  # P_k lam_k: (13) and (14)
-        if not multiplier(F, Pl, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res, q,
-                          r, w, rhs, FFt, L, lam_next):                         # (13)
+        matrix_vector(P, lam, ws.Pl)                               # P_k lam_k: (13) and (14)
+        if not multiplier(ws, F, lam, g, S_bar, cfg.G_is_M, cfg.xi, q):             # (13)
             return NOT_PD, EQ13_MATRIX, min_eig, gamma_max, g, feasible
-        quadratic_error(eta, Pbar, Pl, Pbar_next)                               # (14)
+        quadratic_error(cfg.eta, Pbar, ws.Pl, ws.Pbar_next)                     # (14)
     else:
         for i in range(n):
-            lam_next[i] = lam[i]
+            ws.lam_next[i] = lam[i]
             for j in range(n):
-                Pbar_next[i, j] = Pbar[i, j]
-    predicted_matrix(F, PM_inv, Q, T, P_next)                                  # (12)
+                ws.Pbar_next[i, j] = Pbar[i, j]
+    predicted_matrix(F, PM_inv, Q, ws.T, ws.P_next)                            # (12)
 
-    if not (finite_vector(x_next) and finite_matrix(P_next) and finite_matrix(Pbar_next)
-            and finite_vector(lam_next)):
+    if not (finite_vector(ws.x_next) and finite_matrix(ws.P_next)
+            and finite_matrix(ws.Pbar_next) and finite_vector(ws.lam_next)):
         return NON_FINITE, 0, min_eig, gamma_max, g, feasible
     for r in range(m):
-        y_full[r] = nan
+        ws.y_full[r] = nan
     for a in range(q):
-        y_full[rows[a]] = y_res[a]
+        ws.y_full[ws.rows[a]] = ws.y_res[a]
     return OK, 0, min_eig, gamma_max, g, feasible

@@ -63,7 +63,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _generated_mekf as gen
-from . import recursion
+from . import loop as record_loop, recursion
 from .cbers2 import OMEGA0
 from .recursion import FilterError, Parameters, RunResult
 
@@ -313,32 +313,33 @@ def _raise(status, k):
         recursion.raise_failure(status, k, recursion.INNOVATION_MATRIX, np.nan, 0.0, np.nan)
 
 
-def _loop(Y, U, DT, S, QS, NSUB, GQ, Q, Q_gap, R, gate, omega0, q, b, P, out_x, out_Pd,
-          out_inn, out_rej, out_xp, info):
-    """The record loop: :func:`kernel` at every (sub-)step; stops at a failure with
-    ``info = (status, step)``. ``q, b, P`` are advanced in place."""
-    nothing = np.full(Y.shape[1], np.nan)
-    for j in range(Y.shape[0]):
-        for i in range(NSUB[j]):
-            Qj = QS[j] * Q + (2 * i + 1) * GQ[j] * Q_gap
-            y = Y[j] if i == 0 else nothing
+def _loop(inp, W, gate, omega0, q, b, P, out, info):
+    """The record loop: :func:`kernel` at every (sub-)step of the record ``inp``
+    (:data:`ehf.fast.Inputs`) with the weights ``W`` (:data:`ehf.fast.Weights`), writing
+    ``out`` (:data:`ehf.fast.Outputs`); stops at a failure with ``info = (status, step)``.
+    ``q, b, P`` are advanced in place."""
+    nothing = np.full(inp.Y.shape[1], np.nan)
+    for j in range(inp.Y.shape[0]):
+        for i in range(inp.NSUB[j]):
+            Qj = inp.QS[j] * W.Q + (2 * i + 1) * inp.GQ[j] * W.Q_gap
+            y = inp.Y[j] if i == 0 else nothing
             if i == 0:
-                out_xp[j, :3] = euler_from_matrix(attitude_matrix(q))
-                out_xp[j, 3:] = b
+                out.x_prior[j, :3] = euler_from_matrix(attitude_matrix(q))
+                out.x_prior[j, 3:] = b
             status, q_n, b_n, P_n, x_post, P_diag, y_res, rejected = kernel(
-                q, b, P, y, U[j], DT[j], S[j], omega0, Qj, R, gate)
+                q, b, P, y, inp.U[j], inp.DT[j], inp.S[j], omega0, Qj, W.R, gate)
             if status != OK:
                 info[0], info[1] = status, j
                 return
             if i == 0:
-                out_x[j] = x_post
-                out_Pd[j] = P_diag
-                out_inn[j] = y_res
-                out_rej[j] = rejected
+                out.x[j] = x_post
+                out.P_diag[j] = P_diag
+                out.innovation[j] = y_res
+                out.rejected[j] = rejected
             q[:] = q_n
             b[:] = b_n
             P[:] = P_n
-    info[0], info[1] = OK, Y.shape[0]
+    info[0], info[1] = OK, inp.Y.shape[0]
 
 
 _COMPILED = []
@@ -366,7 +367,7 @@ def compiled_loop():
 
 
 def run(parameters, state, ys, us, dts, ss, omega0=OMEGA0, q_scale=None, substeps=None,
-        gap_q=None, Q_gap=None, progress=None, engine="numpy"):
+        gap_q=None, Q_gap=None, progress=None, *, engine="numpy"):
     """Run the MEKF over a record; the contract of :func:`ehf.filters.run`.
 
     Parameters
@@ -409,50 +410,40 @@ def run(parameters, state, ys, us, dts, ss, omega0=OMEGA0, q_scale=None, substep
     us = recursion.finite_array(us, "us").reshape(N, 3)
     ss = recursion.finite_array(ss, "ss").reshape(N, 3)
     dts = recursion.finite_array(dts, "dts").reshape(N)
-    out = RunResult.empty(N, 6, 4)
-    out.eq15_min_eig[:] = np.nan
-    out.gamma_max[:] = np.nan
-    out.gamma_used[:] = 0.0
-    out.feasible[:] = True
+    out = RunResult.kalman(N, 6, 4)
     if engine == "numba":
-        loop = compiled_loop()
+        compiled = compiled_loop()
         q, b, P = state.q.copy(), state.b.copy(), np.array(state.P)
         info = np.zeros(2, dtype=np.int64)
-        R = np.ascontiguousarray(parameters.R)
-        Q = np.ascontiguousarray(parameters.Q)
-        gate, Y, U, DT, S = (float(parameters.gate), np.ascontiguousarray(ys),
-                             np.ascontiguousarray(us), np.ascontiguousarray(dts),
-                             np.ascontiguousarray(ss))
         from . import fast
+        W = fast.weights(parameters, Q_gap)
+        Y, U, DT, S = (np.ascontiguousarray(a) for a in (ys, us, dts, ss))
 
         def chunk(sl):
-            loop(Y[sl], U[sl], DT[sl], S[sl], q_scale[sl], substeps[sl], gap_q[sl], Q, Q_gap, R,
-                 gate, float(omega0), q, b, P, out.x[sl], out.P_diag[sl], out.innovation[sl],
-                 out.rejected[sl], out.x_prior[sl], info)
+            compiled(fast.Inputs(Y[sl], U[sl], S[sl], DT[sl], q_scale[sl], substeps[sl],
+                                 gap_q[sl]), W, float(parameters.gate), float(omega0), q, b, P,
+                     fast.Outputs(*(getattr(out, f)[sl] for f in fast.Outputs._fields)), info)
             if info[0] != OK:
                 k = state.k + sl.start + int(info[1])
-                fast.raise_with_partial(lambda: _raise(int(info[0]), k), out, k - state.k)
+                record_loop.raise_with_partial(lambda: _raise(int(info[0]), k), out,
+                                               k - state.k)
 
-        fast.in_chunks(N, chunk, progress)
+        record_loop.in_chunks(N, chunk, progress)
         return out, MekfState(q=q, b=b, P=P, k=state.k + N)
     elif engine != "numpy":
         raise ValueError(f"engine must be 'numpy' or 'numba', got {engine!r}")
     nothing = np.full(4, np.nan)
-    every = max(1, N // 50)
-    for k in range(N):
-        if progress is not None and k % every == 0:
-            progress(k, N)
-        try:
-            out.x_prior[k] = state.euler()
-            state, out.x[k], out.P_diag[k], out.innovation[k], out.rejected[k] = step(
-                parameters, state, ys[k], us[k], dts[k], ss[k], omega0, q_scale[k],
-                gap_q[k] * Q_gap)
-            for i in range(1, substeps[k]):
-                state = step(parameters, state, nothing, us[k], dts[k], ss[k], omega0,
-                             q_scale[k], (2 * i + 1) * gap_q[k] * Q_gap)[0]
-        except FilterError as exc:
-            exc.partial = out.head(k)
-            raise
-    if progress is not None:
-        progress(N, N)
-    return out, state
+    now = [state]
+
+    def first(k):
+        out.x_prior[k] = now[0].euler()
+        now[0], out.x[k], out.P_diag[k], out.innovation[k], out.rejected[k] = step(
+            parameters, now[0], ys[k], us[k], dts[k], ss[k], omega0, q_scale[k],
+            gap_q[k] * Q_gap)
+
+    def rest(k, i):
+        now[0] = step(parameters, now[0], nothing, us[k], dts[k], ss[k], omega0, q_scale[k],
+                      (2 * i + 1) * gap_q[k] * Q_gap)[0]
+
+    record_loop.drive(N, substeps, out, first, rest, progress)
+    return out, now[0]

@@ -42,7 +42,9 @@ unchecked input.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -174,6 +176,17 @@ class RunResult:
                    gamma_max=np.empty(N), gamma_used=np.empty(N),
                    feasible=np.empty(N, dtype=np.bool_), innovation=np.empty((N, m)),
                    rejected=np.empty((N, m), dtype=np.bool_), x_prior=np.empty((N, n)))
+
+    @classmethod
+    def kalman(cls, N, n, m):
+        """:meth:`empty`, with the Eq. 15 columns of a Kalman filter filled in: no
+        eigenvalue or limit (NaN), gamma 0 and every step feasible."""
+        out = cls.empty(N, n, m)
+        out.eq15_min_eig[:] = np.nan
+        out.gamma_max[:] = np.nan
+        out.gamma_used[:] = 0.0
+        out.feasible[:] = True
+        return out
 
 
 # ----------------------------------------------------------------------------- linear algebra
@@ -374,14 +387,64 @@ def prior_allows(P_inv, gamma, S_bar):
     return cholesky(P_inv - gamma * S_bar)[1]
 
 
-def stopped(code, detail, x, P, Pbar, lam, min_eig, gamma_max, gamma_used, feasible, rejected):
-    """The return value of a :func:`step` that could not be taken: the state unchanged."""
-    return (code, detail, x, P, Pbar, lam, x, P, np.full(rejected.size, np.nan), min_eig,
-            gamma_max, gamma_used, feasible, rejected)
+def eq15_policy(policy, feasible, prior_ok, gamma, gamma_max, margin):
+    """The gamma a step uses under the Eq. 15 ``policy`` (:data:`POLICIES`), or :data:`STOP`.
+
+    ``feasible``: Eq. 15 holds at the nominal ``gamma``; ``prior_ok``: the guard's a-priori
+    test passed (only read by ``"guard"``); ``gamma_max`` and ``margin``: ``"bound"``'s. Both
+    engines decide here, so the policies are stated once.
+    """
+    if policy == GUARDED:
+        return gamma if prior_ok else 0.0
+    if feasible:
+        return gamma
+    if policy == RAISE:
+        return STOP
+    return margin * gamma_max if policy == BOUND else 0.0
 
 
-def step(x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma, S_bar,
-         s_scalar, policy, margin, G_is_M, eta, xi, gate):
+#: What :func:`eq15_policy` returns where the step must stop (``"raise"``).
+STOP = -1.0
+
+
+class ModelAt(NamedTuple):
+    """The model's values at ``x_k``, as a step takes them: ``f(x_k, u_k)`` (n,), ``F_k``
+    (n, n) and the Hessians of f (n, n, n; read only by a second-order filter), ``h(x_k)``
+    (m,), ``H_k`` (m, n) and the Hessians of h (m, n, n)."""
+
+    fx: np.ndarray
+    F: np.ndarray
+    fH: np.ndarray
+    hx: np.ndarray
+    H: np.ndarray
+    hH: np.ndarray
+
+
+class Step(NamedTuple):
+    """What :func:`step` returns: ``status`` (OK, EQ15_FAILED, NOT_PD or NON_FINITE, with
+    ``detail``; then the state fields hold the unchanged state), the next state, the
+    filtered estimate ``x_post = x_k + K_k y~_k`` and its matrix ``P_post = P_k M_k^-1``,
+    ``y_res`` (m,, NaN in unused rows), Eq. 15's ``min_eig`` and ``gamma_max`` (NaN for the
+    EKF), the ``gamma_used``, ``feasible`` (Eq. 15 at the nominal gamma) and the rows the
+    gate ``rejected`` (m,)."""
+
+    status: int
+    detail: int
+    x_next: np.ndarray
+    P_next: np.ndarray
+    Pbar_next: np.ndarray
+    lam_next: np.ndarray
+    x_post: np.ndarray
+    P_post: np.ndarray
+    y_res: np.ndarray
+    min_eig: float
+    gamma_max: float
+    gamma_used: float
+    feasible: bool
+    rejected: np.ndarray
+
+
+def step(x, P, Pbar, lam, y, at, Q, R, S_bar, cfg):
     """One step of Eqs. 10-15 from the model's values at ``x_k``.
 
     Parameters
@@ -390,119 +453,102 @@ def step(x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R, hinf, second, gamma, S_
         State at step k: ``x_k`` (n,), ``P_k``, ``Pbar_k`` (n, n), ``lam_k`` (n,).
     y : ndarray, (m,)
         Measurement, NaN where missing.
-    fx, F, fH : ndarray
-        ``f(x_k, u_k)`` (n,), ``F_k`` (n, n) and the Hessians of ``f`` (n, n, n; only
-        read when ``second``).
-    hx, H, hH : ndarray
-        ``h(x_k)`` (m,), ``H_k`` (m, n) and the Hessians of ``h`` (m, n, n; only read
-        when ``second``).
-    Q, R : ndarray
-        Process and measurement weights.
-    hinf, second : bool
-        The rung: Eq. 15 with ``gamma`` (EHF), plus Eqs. 13-14 and the trace terms (SOEHF).
-    gamma, S_bar, s_scalar : float, ndarray, float
-        Eq. 15; ``s_scalar = s > 0`` when ``S_bar = s I`` (else 0).
-    policy, margin : int, float
-        Eq. 15 policy, the index of its name in :data:`POLICIES`, and the margin of
-        ``"bound"``.
-    G_is_M, eta, xi : bool, float, float
-        Eqs. 13-14.
-    gate : float
-        Innovation gate in predicted standard deviations (:func:`innovation_gate`);
-        ``inf`` turns it off.
+    at : ModelAt
+        The model's values at ``x_k``.
+    Q, R, S_bar : ndarray
+        The step's process weight, the measurement weight and Eq. 15's error weight.
+    cfg : numpy.record
+        The filter's scalar parameters (:data:`CONFIG`, :attr:`Parameters.config`): the
+        rung (``hinf``, ``second``), Eq. 15 (``gamma``, ``s_scalar``, ``policy``,
+        ``margin``), Eqs. 13-14 (``G_is_M``, ``eta``, ``xi``) and the innovation ``gate``.
 
     Returns
     -------
-    tuple
-        ``(status, detail, x_next, P_next, Pbar_next, lam_next, x_post, P_post, y_res,
-        min_eig, gamma_max, gamma_used, feasible, rejected)``; ``rejected`` (m,) flags the
-        rows the gate refused. ``status`` is OK, EQ15_FAILED, NOT_PD
-        or NON_FINITE (then the other values are not to be used); ``x_post = x_k + K_k
-        y~_k`` and ``P_post = P_k M_k^-1`` are the filtered estimate and its matrix;
-        ``y_res`` is ``y~_k`` with NaN in missing rows; ``min_eig`` and ``gamma_max`` are
-        NaN for the EKF.
+    Step
     """
     n, m = x.size, y.size
     rows = available_rows(y)
-    y_res = residual(y, hx, hH, Pbar, rows, second)
+    y_res = residual(y, at.hx, at.hH, Pbar, rows, cfg.second)
     rejected = np.zeros(m, dtype=np.bool_)
-    if gate < np.inf and rows.size > 0:
-        rows, y_res, rejected = innovation_gate(rows, y_res, H, R, P, gate)
+    if cfg.gate < np.inf and rows.size > 0:
+        rows, y_res, rejected = innovation_gate(rows, y_res, at.H, R, P, cfg.gate)
+    nan = np.nan
+
+    def stopped(status, detail, min_eig=nan, gamma_max=nan, g=0.0, feasible=False):
+        return Step(status, detail, x, P, Pbar, lam, x, P, np.full(m, nan), min_eig, gamma_max,
+                    g, feasible, rejected)
+
     q = rows.size
     H_k = np.empty((q, n))
     R_k = np.empty((q, q))
     for a in range(q):
-        H_k[a] = H[rows[a]]
+        H_k[a] = at.H[rows[a]]
         for b in range(q):
             R_k[a, b] = R[rows[a], rows[b]]
     R_inv = np.zeros((q, q))
     if q > 0:
         cr, ok = cholesky(R_k)
         if not ok:
-            return stopped(NOT_PD, R_MATRIX, x, P, Pbar, lam, np.nan, np.nan, 0.0, False, rejected)
+            return stopped(NOT_PD, R_MATRIX)
         R_inv = spd_inverse_from_factor(tril_inverse(cr))
 
     c, ok = cholesky(P)
     if not ok:
-        return stopped(NOT_PD, P_MATRIX, x, P, Pbar, lam, np.nan, np.nan, 0.0, False, rejected)
+        return stopped(NOT_PD, P_MATRIX)
     P_inv = spd_inverse_from_factor(tril_inverse(c))
     A, HtRinv = information(P_inv, H_k, R_inv)
     ca, ok = cholesky(A)
     if not ok:
-        return stopped(NOT_PD, INFORMATION_MATRIX, x, P, Pbar, lam, np.nan, np.nan, 0.0, False, rejected)
+        return stopped(NOT_PD, INFORMATION_MATRIX)
     ca_inv = tril_inverse(ca)
 
-    min_eig, gamma_max, g, feasible = np.nan, np.nan, 0.0, True
+    min_eig, gamma_max, g, feasible = nan, nan, 0.0, True
     ce_inv = ca_inv                               # E = A while gamma = 0 (the EKF)
-    if hinf:
+    if cfg.hinf:
         if not np.all(np.isfinite(ca_inv)):
-            return stopped(NON_FINITE, 0, x, P, Pbar, lam, np.nan, np.nan, 0.0, False, rejected)
-        min_eig, gamma_max = eq15_check(A, ca_inv, gamma, S_bar, s_scalar)      # (15)
+            return stopped(NON_FINITE, 0)
+        min_eig, gamma_max = eq15_check(A, ca_inv, cfg.gamma, S_bar, cfg.s_scalar)   # (15)
         feasible = min_eig > 0.0
-        g = gamma
-        if policy == GUARDED:
-            if not prior_allows(P_inv, gamma * (1.0 + 1.0 / GUARD), S_bar):
-                g = 0.0
-        elif not feasible:
-            if policy == RAISE:
-                return stopped(EQ15_FAILED, 0, x, P, Pbar, lam,
-                               min_eig, gamma_max, gamma, False, rejected)
-            g = margin * gamma_max if policy == BOUND else 0.0
+        prior_ok = (cfg.policy != GUARDED
+                    or prior_allows(P_inv, cfg.gamma * (1.0 + 1.0 / GUARD), S_bar))
+        g = eq15_policy(cfg.policy, feasible, prior_ok, cfg.gamma, gamma_max, cfg.margin)
+        if g == STOP:
+            return stopped(EQ15_FAILED, 0, min_eig, gamma_max, cfg.gamma, False)
         if g != 0.0:
             ce, ok = cholesky(A - g * S_bar)
             if not ok:
-                return stopped(NOT_PD, EQ15_MATRIX, x, P, Pbar, lam,
-                               min_eig, gamma_max, g, feasible, rejected)
+                return stopped(NOT_PD, EQ15_MATRIX, min_eig, gamma_max, g, feasible)
             ce_inv = tril_inverse(ce)
     PM_inv = spd_inverse_from_factor(ce_inv)                                   # P_k M_k^-1
 
     K = gain(PM_inv, HtRinv)                                                   # (10)
-    x_next = predicted_state(fx, F, K, y_res, fH, Pbar, second)                # (11)
+    x_next = predicted_state(at.fx, at.F, K, y_res, at.fH, Pbar, cfg.second)   # (11)
     Pbar_next, lam_next = Pbar, lam
-    if second:
+    if cfg.second:
         M = np.eye(n) - g * S_bar @ P + HtRinv @ H_k @ P
-        G = M if G_is_M else np.eye(n)
-        lam_next, ok = multiplier(F, G, lam, HtRinv, y_res, xi)                # (13)
+        G = M if cfg.G_is_M else np.eye(n)
+        lam_next, ok = multiplier(at.F, G, lam, HtRinv, y_res, cfg.xi)         # (13)
         if not ok:
-            return stopped(NOT_PD, EQ13_MATRIX, x, P, Pbar, lam, min_eig, gamma_max, g, feasible, rejected)
-        Pbar_next = quadratic_error(eta, Pbar, P, lam)                         # (14)
-    P_next = predicted_matrix(F, PM_inv, Q)                                    # (12)
+            return stopped(NOT_PD, EQ13_MATRIX, min_eig, gamma_max, g, feasible)
+        Pbar_next = quadratic_error(cfg.eta, Pbar, P, lam)                     # (14)
+    P_next = predicted_matrix(at.F, PM_inv, Q)                                 # (12)
 
     if not (np.all(np.isfinite(x_next)) and np.all(np.isfinite(P_next))
             and np.all(np.isfinite(Pbar_next)) and np.all(np.isfinite(lam_next))):
-        return stopped(NON_FINITE, 0, x, P, Pbar, lam, min_eig, gamma_max, g, feasible, rejected)
-    y_full = np.full(m, np.nan)
+        return stopped(NON_FINITE, 0, min_eig, gamma_max, g, feasible)
+    y_full = np.full(m, nan)
     for a in range(q):
         y_full[rows[a]] = y_res[a]
-    return (OK, 0, x_next, P_next, Pbar_next, lam_next, x + K @ y_res, PM_inv, y_full,
-            min_eig, gamma_max, g, feasible, rejected)
+    return Step(OK, 0, x_next, P_next, Pbar_next, lam_next, x + K @ y_res, PM_inv, y_full,
+                min_eig, gamma_max, g, feasible, rejected)
 
 
 #: The functions of this module that compiled code may call (ehf.fast registers them for the
 #: compiled UKF and MEKF; the compiled EKF, EHF and SOEHF run ehf.kernel).
 KERNELS = (cholesky, tril_inverse, spd_inverse_from_factor, trace_terms, available_rows,
-           residual, gate_rejects, gated, innovation_gate, information, stopped, eq15_check, prior_allows, gain, predicted_state, predicted_matrix,
-           multiplier, quadratic_error, step)
+           residual, gate_rejects, gated, innovation_gate, information, eq15_check,
+           eq15_policy, prior_allows, gain, predicted_state, predicted_matrix, multiplier,
+           quadratic_error)
 
 
 # ----------------------------------------------------------------------------- validation
@@ -611,6 +657,15 @@ def choice(value, allowed, name):
     return value
 
 
+#: The layout of a filter's scalar parameters as the steps of both engines read them
+#: (:attr:`Parameters.config`): one record, its fields named as in :class:`Parameters`
+#: (the policy by its index in :data:`POLICIES`, ``G_is_M`` for ``G == "M"``).
+CONFIG = np.dtype([("hinf", np.bool_), ("second", np.bool_), ("gamma", np.float64),
+                   ("s_scalar", np.float64), ("policy", np.int64), ("margin", np.float64),
+                   ("G_is_M", np.bool_), ("eta", np.float64), ("xi", np.float64),
+                   ("gate", np.float64)])
+
+
 def _frozen(a):
     a = np.array(a, dtype=float)
     a.flags.writeable = False
@@ -695,6 +750,20 @@ class Parameters:
                       gate=gate, s_scalar=s_scalar)
         for name, value in values.items():
             object.__setattr__(self, name, value)
+
+    @functools.cached_property
+    def config(self):
+        """The scalar parameters as both engines' steps take them: a one-row, read-only
+        record array of :data:`CONFIG` (``config[0]`` is the ``cfg`` of :func:`step`)."""
+        values = dict(hinf=self.hinf, second=self.second, gamma=self.gamma,
+                      s_scalar=self.s_scalar, policy=self.policy_code, margin=self.margin,
+                      G_is_M=self.G == "M", eta=self.eta, xi=self.xi, gate=self.gate)
+        assert tuple(values) == CONFIG.names, "Parameters.config and CONFIG disagree"
+        out = np.zeros(1, dtype=CONFIG).view(np.recarray)
+        for name, value in values.items():
+            out[name] = value
+        out.flags.writeable = False
+        return out
 
     @property
     def policy_code(self):

@@ -76,7 +76,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _generated as gen
-from . import recursion
+from . import loop as record_loop, recursion
 from .recursion import GATE, FilterError, Parameters, RunResult, State
 
 __all__ = ["UKF", "SigmaWeights", "angle_residual", "plain_residual", "run", "step",
@@ -392,7 +392,7 @@ def step(model, parameters, weights, state, y, f_args=(), h_args=(), q_scale=1.0
 
 
 def run(model, parameters, state, ys, f_args=None, h_args=None, q_scale=None, substeps=None,
-        gap_q=None, Q_gap=None, progress=None, alpha=ALPHA, beta=BETA, kappa=KAPPA,
+        gap_q=None, Q_gap=None, progress=None, *, alpha=ALPHA, beta=BETA, kappa=KAPPA,
         residual=None, engine="numpy"):
     """Run the UKF over a record; the contract of :func:`ehf.filters.run`.
 
@@ -445,39 +445,31 @@ def run(model, parameters, state, ys, f_args=None, h_args=None, q_scale=None, su
         parameters, ys, f_args, h_args, q_scale, substeps, gap_q, Q_gap)
     N = ys.shape[0]
     nothing = np.full(parameters.m, np.nan)
-    out = RunResult.empty(N, parameters.n, parameters.m)
-    out.eq15_min_eig[:] = np.nan
-    out.gamma_max[:] = np.nan
-    out.gamma_used[:] = 0.0
-    out.feasible[:] = True
+    out = RunResult.kalman(N, parameters.n, parameters.m)
     if engine == "numba":
         from .cbers2 import Cbers2Model
         if not isinstance(model, Cbers2Model) or residual is not None:
             raise ValueError("the compiled UKF runs the CBERS-2 model (ehf.cbers2) with the "
                              "plain residual only; use engine='numpy' for other models")
-        return _run_compiled(model, parameters, weights, state, ys, f_args, h_args, q_scale,
-                             substeps, gap_q, Q_gap, out, progress)
+        return _run_compiled(model, parameters, weights, state, ys, f_args, h_args,
+                             (q_scale, substeps, gap_q, Q_gap), out, progress)
     if engine != "numpy":
         raise ValueError(f"engine must be 'numpy' or 'numba', got {engine!r}")
-    every = max(1, N // 50)
-    for k in range(N):
-        if progress is not None and k % every == 0:
-            progress(k, N)
-        try:
-            out.x_prior[k] = state.x
-            state, out.x[k], P_post, out.innovation[k], out.rejected[k] = step(
-                model, parameters, weights, state, ys[k], f_args[k], h_args[k], q_scale[k],
-                gap_q[k] * Q_gap, residual)
-            for i in range(1, substeps[k]):
-                state = step(model, parameters, weights, state, nothing, f_args[k], h_args[k],
-                             q_scale[k], (2 * i + 1) * gap_q[k] * Q_gap, residual)[0]
-        except FilterError as exc:
-            exc.partial = out.head(k)
-            raise
+    now = [state]
+
+    def first(k):
+        out.x_prior[k] = now[0].x
+        now[0], out.x[k], P_post, out.innovation[k], out.rejected[k] = step(
+            model, parameters, weights, now[0], ys[k], f_args[k], h_args[k], q_scale[k],
+            gap_q[k] * Q_gap, residual)
         out.P_diag[k] = np.diag(P_post)
-    if progress is not None:
-        progress(N, N)
-    return out, state
+
+    def rest(k, i):
+        now[0] = step(model, parameters, weights, now[0], nothing, f_args[k], h_args[k],
+                      q_scale[k], (2 * i + 1) * gap_q[k] * Q_gap, residual)[0]
+
+    record_loop.drive(N, substeps, out, first, rest, progress)
+    return out, now[0]
 
 
 # ----------------------------------------------------------------- the compiled engine
@@ -502,13 +494,17 @@ def _cbers2_h(dss, x, s):
     return out
 
 
-def _cbers2_step(kin, dss, omega0, x, P, y, u, dt, s, Wm, Wc, c, Qk, R, gate):
+def _cbers2_step(variant, x, P, y, u, dt, s, sigma, Qk, R, gate):
     """:func:`step` for the CBERS-2 model on arrays, the plain residual (what the compiled
     loop runs): the same :func:`factor`, :func:`sigma_offsets`, :func:`update`,
     :func:`predict` in the same order, with the model's generated f and h.
 
-    Returns ``(status, detail, x_next, P_next, x_post, P_post, y_res, rejected)``.
+    ``variant`` is :func:`ehf.fast.variant_code`'s, ``sigma`` the weights ``(Wm, Wc, c)``
+    (:class:`SigmaWeights`). Returns ``(status, detail, x_next, P_next, x_post, P_post,
+    y_res, rejected)``.
     """
+    kin, dss, omega0 = variant
+    Wm, Wc, c = sigma
     n, m = x.size, y.size
     rows = recursion.available_rows(y)
     x_post, P_post = x.copy(), P.copy()
@@ -542,32 +538,32 @@ def _cbers2_step(kin, dss, omega0, x, P, y, u, dt, s, Wm, Wc, c, Qk, R, gate):
     return status, 0, x_next, P_next, x_post, P_post, y_res, rejected
 
 
-def _loop(kin, dss, omega0, Y, U, DT, S, QS, NSUB, GQ, Q, Q_gap, R, gate, Wm, Wc, c, x, P,
-          out_x, out_Pd, out_inn, out_rej, out_xp, info):
+def _loop(variant, inp, W, gate, sigma, x, P, out, info):
     """The record loop of :func:`run` for CBERS-2: :func:`_cbers2_step` at every
-    (sub-)step; stops at a failure with ``info = (status, step, detail)``. ``x, P`` are
-    advanced in place."""
-    nothing = np.full(Y.shape[1], np.nan)
-    for j in range(Y.shape[0]):
-        for i in range(NSUB[j]):
-            Qk = QS[j] * Q + (2 * i + 1) * GQ[j] * Q_gap
-            y = Y[j] if i == 0 else nothing
+    (sub-)step of the record ``inp`` (:data:`ehf.fast.Inputs`) with the weights ``W``
+    (:data:`ehf.fast.Weights`), writing ``out`` (:data:`ehf.fast.Outputs`); stops at a
+    failure with ``info = (status, step, detail)``. ``x, P`` are advanced in place."""
+    nothing = np.full(inp.Y.shape[1], np.nan)
+    for j in range(inp.Y.shape[0]):
+        for i in range(inp.NSUB[j]):
+            Qk = inp.QS[j] * W.Q + (2 * i + 1) * inp.GQ[j] * W.Q_gap
+            y = inp.Y[j] if i == 0 else nothing
             if i == 0:
-                out_xp[j] = x
+                out.x_prior[j] = x
             status, detail, x_n, P_n, x_post, P_post, y_res, rejected = _cbers2_step(
-                kin, dss, omega0, x, P, y, U[j], DT[j], S[j], Wm, Wc, c, Qk, R, gate)
+                variant, x, P, y, inp.U[j], inp.DT[j], inp.S[j], sigma, Qk, W.R, gate)
             if status != OK:
                 info[0], info[1], info[2] = status, j, detail
                 return
             if i == 0:
-                out_x[j] = x_post
+                out.x[j] = x_post
                 for a in range(x.size):
-                    out_Pd[j, a] = P_post[a, a]
-                out_inn[j] = y_res
-                out_rej[j] = rejected
+                    out.P_diag[j, a] = P_post[a, a]
+                out.innovation[j] = y_res
+                out.rejected[j] = rejected
             x[:] = x_n
             P[:] = P_n
-    info[0], info[1] = OK, Y.shape[0]
+    info[0], info[1] = OK, inp.Y.shape[0]
 
 
 _COMPILED = []
@@ -603,9 +599,10 @@ def _compile():
     return fast.cached_njit(_loop, "ukf", (gen, recursion, sys.modules[__name__]))
 
 
-def _run_compiled(model, parameters, weights, state, ys, f_args, h_args, q_scale, substeps,
-                  gap_q, Q_gap, out, progress):
-    """The ``engine="numba"`` branch of :func:`run` (CBERS-2 only)."""
+def _run_compiled(model, parameters, weights, state, ys, f_args, h_args, plan, out, progress):
+    """The ``engine="numba"`` branch of :func:`run` (CBERS-2 only); ``plan`` is
+    :func:`ehf.recursion.step_plan`'s ``(q_scale, substeps, gap_q, Q_gap)``."""
+    q_scale, substeps, gap_q, Q_gap = plan
     from . import fast
     N = ys.shape[0]
     try:
@@ -618,20 +615,19 @@ def _run_compiled(model, parameters, weights, state, ys, f_args, h_args, q_scale
     loop = compiled_loop()
     x, P = np.array(state.x, dtype=float), np.array(state.P, dtype=float)
     info = np.zeros(3, dtype=np.int64)
-    W = weights
+    variant, W = fast.variant_code(model), fast.weights(parameters, Q_gap)
+    sigma = (weights.Wm, weights.Wc, weights.c)
 
     def chunk(sl):
-        loop(fast.KINEMATICS[model.kinematics], fast.DSS[model.dss], float(model.omega0),
-             ys[sl], U[sl], DT[sl], S[sl], q_scale[sl], substeps[sl], gap_q[sl],
-             np.ascontiguousarray(parameters.Q), Q_gap, np.ascontiguousarray(parameters.R),
-             float(parameters.gate), W.Wm, W.Wc, W.c, x, P, out.x[sl], out.P_diag[sl],
-             out.innovation[sl], out.rejected[sl], out.x_prior[sl], info)
+        loop(variant, fast.Inputs(ys[sl], U[sl], S[sl], DT[sl], q_scale[sl], substeps[sl],
+                                  gap_q[sl]), W, float(parameters.gate), sigma, x, P,
+             fast.Outputs(*(getattr(out, f)[sl] for f in fast.Outputs._fields)), info)
         if info[0] != OK:
             k = state.k + sl.start + int(info[1])
-            fast.raise_with_partial(lambda: _raise(int(info[0]), int(info[2]), k), out,
-                                    k - state.k)
+            record_loop.raise_with_partial(lambda: _raise(int(info[0]), int(info[2]), k), out,
+                                           k - state.k)
 
-    fast.in_chunks(N, chunk, progress)
+    record_loop.in_chunks(N, chunk, progress)
     return out, State(x=x, P=P, Pbar=state.Pbar, lam=state.lam, k=state.k + N)
 
 
@@ -707,6 +703,6 @@ class UKF(recursion.HoldsState):
         """
         W = self.weights
         result, self.state = run(self.model, self.parameters, self.state, ys, f_args, h_args,
-                                 q_scale, substeps, gap_q, Q_gap, progress, W.alpha, W.beta,
-                                 W.kappa, self.residual)
+                                 q_scale, substeps, gap_q, Q_gap, progress, alpha=W.alpha,
+                                 beta=W.beta, kappa=W.kappa, residual=self.residual)
         return result

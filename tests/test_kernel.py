@@ -26,9 +26,10 @@ def compiled():
     from ehf import kernel
 
     @numba.njit
-    def step(*args):
+    def step(x, P, Pbar, lam, y, at, Q, R, S_bar, CFG):
         ws = kernel.workspace()
-        status, detail, min_eig, gamma_max, g, feasible = kernel.step(ws, *args)
+        status, detail, min_eig, gamma_max, g, feasible = kernel.step(
+            ws, x, P, Pbar, lam, y, at, Q, R, S_bar, CFG[0])
         return (status, detail, min_eig, gamma_max, g, feasible, ws.x_next.copy(),
                 ws.P_next.copy(), ws.Pbar_next.copy(), ws.lam_next.copy(), ws.x_post.copy(),
                 ws.PM_inv.copy(), ws.y_full.copy(), ws.rejected.copy())
@@ -85,12 +86,16 @@ def eq15_limit(inputs, S_bar):
 
 
 def both(compiled, inputs, rung, gamma, S_bar, policy, G_is_M=True, gate=recursion.GATE):
+    """``recursion.step`` and the kernel's on the same inputs and parameters."""
     hinf, second = RUNGS[rung]
-    d = np.diag(S_bar)
-    s_scalar = d[0] if np.array_equal(S_bar, d[0] * np.eye(n)) else 0.0
-    args = inputs + (hinf, second, gamma, S_bar, s_scalar, policy, 0.5, G_is_M, 0.9, 1.3,
-                     gate)
-    return recursion.step(*args), compiled[0](*args)
+    x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R = inputs
+    # R as given, even where it is not positive definite (the failure tests): the config
+    # takes a valid R, and the step reads the given one.
+    p = recursion.Parameters(Q=Q, R=np.eye(m), hinf=hinf, second=second, gamma=gamma,
+                             S_bar=S_bar, infeasible=recursion.POLICIES[policy], margin=0.5,
+                             G="M" if G_is_M else "I", eta=0.9, xi=1.3, gate=gate)
+    args = (x, P, Pbar, lam, y, recursion.ModelAt(fx, F, fH, hx, H, hH), Q, R, S_bar)
+    return recursion.step(*args, p.config[0]), compiled[0](*args, p.config)
 
 
 def assert_same(ref, got):
