@@ -28,7 +28,7 @@ from . import loop, recursion
 from .recursion import (DEFAULT_MARGIN, G_CHOICES, GATE, PAPER_ETA, PAPER_LAMBDA0, PAPER_XI,
                         POLICIES, FilterError, Parameters, RunResult, State)
 
-__all__ = ["EKF", "EHF", "SOEHF", "FilterError", "RunResult", "run"]
+__all__ = ["ExtendedFilter", "EKF", "EHF", "SOEHF", "FilterError", "RunResult", "run"]
 
 
 def _check_y(y, m, k):
@@ -139,7 +139,58 @@ def run(model, parameters, state, ys, f_args=None, h_args=None, q_scale=None, su
     return out, now[0]
 
 
-class EKF(recursion.HoldsState):
+class ExtendedFilter(recursion.HoldsState):
+    """Any rung of the extended ladder, from its validated parameters and initial state.
+
+    ``ExtendedFilter(model, options.parameters(name, dt), options.initial_state())`` is the
+    filter ``name`` of :mod:`ehf.registry` (the extended family); :class:`EKF`,
+    :class:`EHF` and :class:`SOEHF` build theirs from plain arguments.
+
+    Parameters
+    ----------
+    model : object
+        Provides ``f, F, h, H`` (and the Hessians for a second-order rung; module
+        docstring).
+    parameters : ehf.recursion.Parameters
+    state : ehf.recursion.State
+    """
+
+    def __init__(self, model, parameters, state):
+        state.check(parameters)
+        self.model, self.parameters, self.state = model, parameters, state
+        self.x_post = self.P_post = self.y_res = None
+        self.gamma_max = self.gamma_used = self.feasible = self.eq15_min_eig = None
+        self.rejected = None
+
+    def step(self, y, f_args=(), h_args=(), q_scale=1.0):
+        """Process measurement ``y_k`` (NaN = missing) and predict ``x_k+1``.
+
+        Parameters
+        ----------
+        y : array_like, (m,)
+            Measurement; NaN entries are skipped and the update uses the other rows.
+        f_args, h_args : tuple
+            Extra arguments of the model's ``f``/``F`` and ``h``/``H`` (for CBERS-2:
+            ``(u, dt)`` and ``(s,)``).
+
+        Raises
+        ------
+        FilterError
+            The filter diverged or Eq. 15 failed under ``infeasible="raise"``; the
+            filter is left as it was before the step.
+        """
+        (self.state, self.x_post, self.P_post, self.y_res, self.eq15_min_eig, self.gamma_max,
+         self.gamma_used, self.feasible, self.rejected) = step(
+            self.model, self.parameters, self.state, y, f_args, h_args, q_scale)
+
+    def run(self, ys, f_args=None, h_args=None, q_scale=None, substeps=None, progress=None):
+        """Run :meth:`step` over a record (see :func:`run`); return the :class:`RunResult`."""
+        result, self.state = run(self.model, self.parameters, self.state, ys, f_args, h_args,
+                                 q_scale=q_scale, substeps=substeps, progress=progress)
+        return result
+
+
+class EKF(ExtendedFilter):
     """Extended Kalman filter in the paper's one-step predictor form.
 
     ``K_k = P_k H_k^T (H_k P_k H_k^T + R)^-1``, ``x_k+1 = f(x_k) + F_k K_k y~_k`` and
@@ -176,41 +227,7 @@ class EKF(recursion.HoldsState):
     """
 
     def __init__(self, model, x0, P0, Q, R, gate=GATE):
-        self._setup(model, Parameters(Q=Q, R=R, gate=gate), State.initial(x0, P0))
-
-    def _setup(self, model, parameters, state):
-        state.check(parameters)
-        self.model, self.parameters, self.state = model, parameters, state
-        self.x_post = self.P_post = self.y_res = None
-        self.gamma_max = self.gamma_used = self.feasible = self.eq15_min_eig = None
-        self.rejected = None
-
-    def step(self, y, f_args=(), h_args=(), q_scale=1.0):
-        """Process measurement ``y_k`` (NaN = missing) and predict ``x_k+1``.
-
-        Parameters
-        ----------
-        y : array_like, (m,)
-            Measurement; NaN entries are skipped and the update uses the other rows.
-        f_args, h_args : tuple
-            Extra arguments of the model's ``f``/``F`` and ``h``/``H`` (for CBERS-2:
-            ``(u, dt)`` and ``(s,)``).
-
-        Raises
-        ------
-        FilterError
-            The filter diverged or Eq. 15 failed under ``infeasible="raise"``; the
-            filter is left as it was before the step.
-        """
-        (self.state, self.x_post, self.P_post, self.y_res, self.eq15_min_eig, self.gamma_max,
-         self.gamma_used, self.feasible, self.rejected) = step(
-            self.model, self.parameters, self.state, y, f_args, h_args, q_scale)
-
-    def run(self, ys, f_args=None, h_args=None, q_scale=None, substeps=None, progress=None):
-        """Run :meth:`step` over a record (see :func:`run`); return the :class:`RunResult`."""
-        result, self.state = run(self.model, self.parameters, self.state, ys, f_args, h_args,
-                                 q_scale=q_scale, substeps=substeps, progress=progress)
-        return result
+        super().__init__(model, Parameters(Q=Q, R=R, gate=gate), State.initial(x0, P0))
 
 
 class EHF(EKF):
@@ -239,9 +256,9 @@ class EHF(EKF):
 
     def __init__(self, model, x0, P0, Q, R, gamma, S_bar=None, infeasible=POLICIES[0],
                  margin=DEFAULT_MARGIN, gate=GATE):
-        self._setup(model, Parameters(Q=Q, R=R, hinf=True, gamma=gamma, S_bar=S_bar,
-                                      infeasible=infeasible, margin=margin, gate=gate),
-                    State.initial(x0, P0))
+        ExtendedFilter.__init__(self, model, Parameters(
+            Q=Q, R=R, hinf=True, gamma=gamma, S_bar=S_bar, infeasible=infeasible, margin=margin,
+            gate=gate), State.initial(x0, P0))
 
 
 class SOEHF(EHF):
@@ -269,10 +286,9 @@ class SOEHF(EHF):
     def __init__(self, model, x0, P0, Q, R, gamma, *, eta=PAPER_ETA, xi=PAPER_XI,
                  lambda0=PAPER_LAMBDA0, Pbar0=None, S_bar=None, G=G_CHOICES[0],
                  infeasible=POLICIES[0], margin=DEFAULT_MARGIN, gate=GATE):
-        self._setup(model, Parameters(Q=Q, R=R, hinf=True, second=True, gamma=gamma,
-                                      S_bar=S_bar, infeasible=infeasible, margin=margin, G=G,
-                                      eta=eta, xi=xi, gate=gate),
-                    State.initial(x0, P0, lambda0, Pbar0))
+        ExtendedFilter.__init__(self, model, Parameters(
+            Q=Q, R=R, hinf=True, second=True, gamma=gamma, S_bar=S_bar, infeasible=infeasible,
+            margin=margin, G=G, eta=eta, xi=xi, gate=gate), State.initial(x0, P0, lambda0, Pbar0))
 
     @property
     def Pbar(self):

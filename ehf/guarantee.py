@@ -67,8 +67,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import registry
 from .examples import Linear
-from .filters import EHF, EKF
+from .filters import ExtendedFilter
+from .recursion import Parameters, State
 
 __all__ = ["energy_terms", "energy_ratio", "quadratic_sum", "simulate", "linear_system",
            "LinearRecord", "linear_filter", "run_filter", "FilterRun", "gamma_limits",
@@ -297,17 +299,22 @@ def linear_system(F, H, Q, R, x0, P0, N, seed=0, missing=None):
     return LinearRecord(truth=truth, ys=ys, w=w, v=v)
 
 
-def linear_filter(F, H, Q, R, P0, gamma, S_bar=None, x0=None):
-    """The package's filter on ``ehf.examples.Linear(F, H)``: the EHF at ``gamma`` (the EKF,
-    i.e. the Kalman filter, at ``gamma = 0``), innovation gate off, Eq. 15 failures raise."""
+def linear_filter(F, H, Q, R, P0, gamma, S_bar=None, x0=None, filter=None):
+    """The package's filter on ``ehf.examples.Linear(F, H)``, innovation gate off, Eq. 15
+    failures raise.
+
+    ``filter`` names a filter of the extended family (:mod:`ehf.registry`); by default the
+    EHF at ``gamma``, or the EKF (the Kalman filter) at ``gamma = 0``."""
     F = np.atleast_2d(F).astype(float)
     H = np.atleast_2d(H).astype(float)
-    model = Linear(F, H)
     x0 = np.zeros(F.shape[0]) if x0 is None else x0
-    if gamma == 0:
-        return EKF(model, x0, P0, Q, R, gate=np.inf)
-    return EHF(model, x0, P0, Q, R, gamma=gamma, S_bar=S_bar, infeasible="raise",
-               gate=np.inf)
+    spec = registry.get(filter or ("ekf" if gamma == 0 else "ehf"))
+    if spec.family != "extended":
+        raise ValueError(f"the worst case is computed for the extended family's filters, "
+                         f"not {spec.name!r} ({spec.family})")
+    parameters = Parameters(Q=Q, R=R, **spec.rung, gamma=gamma, S_bar=S_bar,
+                            infeasible="raise", gate=np.inf)
+    return ExtendedFilter(Linear(F, H), parameters, State.initial(x0, P0))
 
 
 class FilterRun(NamedTuple):
@@ -463,8 +470,8 @@ class WorstCase:
         return self.J_max / self.bound
 
 
-def adversarial_disturbances(F, H, Q, R, P0, gamma, N, *, S_bar=None, estimate="predicted",
-                             missing=None, starts=3, iterations=10, seed=0):
+def adversarial_disturbances(F, H, Q, R, P0, gamma, N, *, S_bar=None, estimate=None,
+                             missing=None, starts=3, iterations=10, seed=0, filter=None):
     """The disturbance sequence that maximises J for the linear filter at ``gamma``.
 
     The filter is :func:`linear_filter` (the EHF at ``gamma``, the Kalman filter at 0), run
@@ -484,9 +491,12 @@ def adversarial_disturbances(F, H, Q, R, P0, gamma, N, *, S_bar=None, estimate="
 
     Parameters
     ----------
-    estimate : {"predicted", "filtered"}
-        The estimate scored: ``filter.x`` before each step (the one with the guarantee) or
-        ``x_post`` after it (``RunResult.x``).
+    estimate : {"predicted", "filtered"}, optional
+        The estimate scored: ``filter.x`` before each step or ``x_post`` after it
+        (``RunResult.x``); default the one the filter's promise is about
+        (:attr:`ehf.registry.Filter.guaranteed`: the predicted one of the paper's filters).
+    filter : str, optional
+        The filter (:func:`linear_filter`; default the EHF, the Kalman filter at gamma 0).
     missing : array_like of bool, (N, m), optional
         Measurements absent at each step.
 
@@ -499,6 +509,8 @@ def adversarial_disturbances(F, H, Q, R, P0, gamma, N, *, S_bar=None, estimate="
     ehf.filters.FilterError
         When Eq. 15 fails at some step (``infeasible="raise"``).
     """
+    if estimate is None:
+        estimate = registry.get(filter or ("ekf" if gamma == 0 else "ehf")).guaranteed
     if estimate not in ("predicted", "filtered"):
         raise ValueError(f"estimate must be 'predicted' or 'filtered', got {estimate!r}")
     F, H, Q, R, S, miss = _system(F, H, Q, R, S_bar, missing, N)
@@ -516,7 +528,8 @@ def adversarial_disturbances(F, H, Q, R, P0, gamma, N, *, S_bar=None, estimate="
     def run(d):
         e0, w, v = split(d)
         truth, ys = simulate(F, H, e0, w, v)
-        return run_filter(linear_filter(F, H, Q, R, P0, gamma, S_bar), truth, ys), (e0, w, v)
+        return (run_filter(linear_filter(F, H, Q, R, P0, gamma, S_bar, filter=filter), truth, ys),
+                (e0, w, v))
 
     def errors(r):
         return r.predicted if estimate == "predicted" else r.filtered

@@ -126,15 +126,18 @@ def _options(variant, options):
     return options.replace(S_bar=variant.S_bar, gamma=variant.gamma)
 
 
-def score(a, result, denominator, s_bars=S_BARS):
+def score(a, result, filter, disturbance, denominator, s_bars=S_BARS):
     """Scores of one run against truth over the converged window.
 
     Parameters
     ----------
     a : ehf.pipeline.Arrays
     result : ehf.recursion.RunResult
-    denominator : float
-        :func:`ehf.pipeline.energy_denominator` of the record.
+    filter : str
+        The filter that made it.
+    disturbance, denominator
+        :func:`ehf.pipeline.energy` and :func:`ehf.pipeline.energy_denominator` of the
+        record.
 
     Returns
     -------
@@ -143,18 +146,16 @@ def score(a, result, denominator, s_bars=S_BARS):
     nees : dict
         ``block -> ndarray`` of the window's steps (:func:`ehf.metrics.nees_blocks`).
     J : dict
-        ``S_bar name -> energy ratio`` of the predicted estimates over the whole record, each
-        weighted by that S_bar: :func:`ehf.pipeline.energy_ratio`'s J, its denominator
-        computed once per record.
+        ``S_bar name -> energy ratio`` over the whole record, each weighted by that S_bar:
+        :func:`ehf.pipeline.energy_ratio`'s J, its denominator computed once per record.
     """
     w = metrics.converged_window(a.t)
     err = result.x[w] - a.truth[w]
     per_state = {s: (float(np.sqrt(np.mean(err[:, j] ** 2))), float(np.max(np.abs(err[:, j]))))
                  for j, s in enumerate(STATE)}
     nees = metrics.nees_blocks(a.t, result.x, result.P_diag, a.truth)
-    e = result.x_prior - a.truth
-    sq = np.sum(e * e, axis=0) if np.all(np.isfinite(e)) else np.full(e.shape[1], np.nan)
-    J = {S: float(sq @ np.diag(tuning.s_bar_matrix(S))) / denominator for S in s_bars}
+    J = {S: pipeline.energy_ratio(result, a, disturbance, denominator, filter,
+                                  tuning.s_bar_matrix(S)) for S in s_bars}
     return per_state, nees, J
 
 
@@ -215,7 +216,8 @@ def run_scenario(name, scenario, options=Options(), n_runs=30, base_seed=BASE_SE
     def one(task):
         i, seed = task
         a = pipeline.arrays(sim.simulate(scenario, seed=seed))
-        denominator = pipeline.energy_denominator(pipeline.energy(a, options, engine))
+        disturbance = pipeline.energy(a, options, engine)
+        denominator = pipeline.energy_denominator(disturbance)
         err_rows, run_rows, nees = [], [], {}
         for v in rungs:
             if v.filter == "ukf" and ukf_runs is not None and i >= ukf_runs:
@@ -234,7 +236,7 @@ def run_scenario(name, scenario, options=Options(), n_runs=30, base_seed=BASE_SE
                 J = {S: np.nan for S in S_BARS}
                 share = np.nan
             else:
-                per_state, blocks, J = score(a, res, denominator)
+                per_state, blocks, J = score(a, res, v.filter, disturbance, denominator)
                 err_rows += [dict(base, state=s, rmse=r, max_error=m)
                              for s, (r, m) in per_state.items()]
                 nees.update({(v.name, b): arr for b, arr in blocks.items()})

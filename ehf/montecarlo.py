@@ -144,7 +144,7 @@ def score_record(a, filters, options, engine, catch=False):
         m = error_scores(a.t, res.x, res.P_diag, a.truth)
         shares = dict(feasible_share=float(np.mean(res.feasible)),
                       nominal_share=nominal_share(res.gamma_used, nominal_gamma(name, options)),
-                      energy_ratio=energy_ratio(res, a, disturbance, denominator))
+                      energy_ratio=energy_ratio(res, a, disturbance, denominator, name))
         rows += [dict(filter=name, state=state, rmse=rmse, mse_over_P=mse_over_P,
                       mean_P=mean_P, **shares, status="ok", error="", kernel_s=kernel)
                  for state, rmse, mse_over_P, mean_P in zip(

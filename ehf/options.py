@@ -152,9 +152,8 @@ class Options:
 
     def parameters(self, filter, dt):
         """The validated :class:`ehf.recursion.Parameters` of ``filter`` at interval ``dt``."""
-        f = registry.get(filter)
         _, Q, R = self.matrices(dt)
-        p = recursion.Parameters(Q=Q, R=R, hinf=f.hinf, second=f.second, gamma=self.gamma,
+        p = recursion.Parameters(Q=Q, R=R, **registry.get(filter).rung, gamma=self.gamma,
                                  S_bar=self.S_bar_matrix(), infeasible=self.infeasible,
                                  margin=self.margin, G=self.G, eta=self.eta, xi=self.xi,
                                  gate=self.gate)

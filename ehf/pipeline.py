@@ -243,21 +243,29 @@ def energy_denominator(disturbance):
         return np.nan
 
 
-def energy_ratio(result, a, disturbance, denominator=None):
-    """Eq. 6's energy ratio J of a run's predicted estimates (NaN where it cannot be had).
+#: The :class:`~ehf.recursion.RunResult` field of each estimate a promise can be about.
+ESTIMATES = {"predicted": "x_prior", "filtered": "x"}
 
-    ``denominator``: :func:`energy_denominator` of the record, when several filters share it.
+
+def energy_ratio(result, a, disturbance, denominator=None, filter="ekf", S_bar=None):
+    """Eq. 6's energy ratio J of a run (NaN where it cannot be had): the error energy of
+    the estimate the filter's promise is about (:attr:`ehf.registry.Filter.guaranteed`; the
+    predicted one but for an a-posteriori filter) over the disturbance energy.
+
+    ``denominator``: :func:`energy_denominator` of the record, when several filters share
+    it; ``S_bar``: the error weight (default the options' of ``disturbance``).
     """
     from . import guarantee
-    if disturbance is None or len(result.x_prior) < len(a.t):
+    estimate = getattr(result, ESTIMATES[registry.get(filter).guaranteed])
+    if disturbance is None or len(estimate) < len(a.t):
         return float("nan")
     if denominator is None:
         denominator = energy_denominator(disturbance)
     if np.isnan(denominator):
         return float("nan")
     try:
-        return guarantee.ratio(guarantee.error_energy(result.x_prior - a.truth,
-                                                      disturbance[2][0]), denominator)
+        return guarantee.ratio(guarantee.error_energy(
+            estimate - a.truth, disturbance[2][0] if S_bar is None else S_bar), denominator)
     except ValueError:                  # non-finite errors: a run that went off scale
         return float("nan")
 
@@ -343,7 +351,7 @@ def compare(record, filters=registry.PAPER, options=Options(), engine="auto", pr
         m["stopped_t"] = np.nan if failure is None else t[failure.step]
         m["message"] = "" if failure is None else stop_message(name, t, failure)
         m["rejected"] = int(res.rejected.sum())
-        m["energy_ratio"] = energy_ratio(res, a, disturbance, denominator)
+        m["energy_ratio"] = energy_ratio(res, a, disturbance, denominator, name)
         g = nominal_gamma(name, options)
         m["energy_bound"] = 1.0 / g if g > 0 else np.inf
         m["gaps"] = len(a.time.gaps)

@@ -66,6 +66,19 @@ class Filter:
     paper: bool = False
     engines: tuple = ENGINES
 
+    @property
+    def rung(self):
+        """The flags of its rung as :class:`ehf.recursion.Parameters` takes them."""
+        return dict(hinf=self.hinf, second=self.second)
+
+    @property
+    def guaranteed(self):
+        """The estimate whose error energy Eq. 6 bounds: ``"predicted"`` (``x_k`` before
+        ``y_k``, :attr:`ehf.recursion.RunResult.x_prior`) or, for an a-posteriori filter,
+        ``"filtered"`` (:attr:`~ehf.recursion.RunResult.x`); :mod:`ehf.guarantee` says why.
+        The Kalman filters' J is scored on the predicted one too, for comparison."""
+        return "filtered" if self.posterior else "predicted"
+
     def __post_init__(self):
         if self.family not in FAMILIES:
             raise ValueError(f"filter {self.name!r}: family must be one of {FAMILIES}, "

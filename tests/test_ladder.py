@@ -47,7 +47,7 @@ def test_score_J_is_the_pipelines_energy_ratio():
     o = Options(S_bar="attitude")
     res = pipeline.run_arrays(a, "ekf", o)
     d = pipeline.energy(a, o)
-    J = L.score(a, res, pipeline.energy_denominator(d))[2]
+    J = L.score(a, res, "ekf", d, pipeline.energy_denominator(d))[2]
     assert J["attitude"] == pytest.approx(pipeline.energy_ratio(res, a, d), rel=1e-12)
     d_identity = pipeline.energy(a, Options())
     assert J["identity"] == pytest.approx(pipeline.energy_ratio(res, a, d_identity), rel=1e-12)
