@@ -387,12 +387,19 @@ def gamma_limits(F, H, Q, R, P0, N, S_bar=None, missing=None, iterations=60):
         P = np.atleast_2d(P0).astype(float)
         prior_ok = eq15_ok = True
         for k in range(N):
-            Pinv = np.linalg.inv(P)
-            prior_ok &= np.linalg.eigvalsh(Pinv - g * S).min() > 0
-            E = Pinv + infos[k] - g * S
-            if not np.linalg.eigvalsh(E).min() > 0:
-                return False, False               # E >= P^-1 - g S: the prior fails too
-            P = F @ np.linalg.solve(E, F.T) + Q
+            # Just below a limit E is nearly singular and P can overflow: the condition is
+            # lost there, which the bisection reads as "fails".
+            try:
+                Pinv = np.linalg.inv(P)
+                prior_ok &= np.linalg.eigvalsh(Pinv - g * S).min() > 0
+                E = Pinv + infos[k] - g * S
+                if not np.linalg.eigvalsh(E).min() > 0:
+                    return False, False           # E >= P^-1 - g S: the prior fails too
+                P = F @ np.linalg.solve(E, F.T) + Q
+            except np.linalg.LinAlgError:
+                return False, False
+            if not np.all(np.isfinite(P)):
+                return False, False
             P = 0.5 * (P + P.T)
         return prior_ok, eq15_ok
 
