@@ -80,7 +80,8 @@ Workspace = namedtuple("Workspace", [
     "P_inv", "A", "A_factor_inv", "E", "PM_inv",            # Eqs. 10, 12, 15
     "HtRinv", "K", "Ky", "x_post", "x_next", "T", "P_next",  # Eqs. 10-12
     "r", "FFt", "rhs", "lam_next", "Pl", "Pbar_next",        # Eqs. 13-14
-    "W", "d", "c", "w"])                             # Eq. 15's eigenvalue; scratch
+    "W", "d", "c", "w",                              # Eq. 15's eigenvalue; scratch
+    "A_inv"])                                        # the a-posteriori gain's A^-1
 
 
 @register_jitable(nogil=True, _nrt=True)  # allocates: with reference counting
@@ -96,7 +97,8 @@ def workspace():
         K=np.zeros((n, m)), Ky=np.zeros(n), x_post=np.zeros(n), x_next=np.zeros(n),
         T=np.zeros((n, n)), P_next=np.zeros((n, n)), r=np.zeros(m), FFt=np.zeros((n, n)),
         rhs=np.zeros(n), lam_next=np.zeros(n), Pl=np.zeros(n), Pbar_next=np.zeros((n, n)),
-        W=np.zeros((n, n)), d=np.zeros(n), c=np.zeros(n), w=np.zeros(n))
+        W=np.zeros((n, n)), d=np.zeros(n), c=np.zeros(n), w=np.zeros(n),
+        A_inv=np.zeros((n, n)))
 
 
 # ----------------------------------------------------------------------------- linear algebra
@@ -635,12 +637,17 @@ def step(ws, x, P, Pbar, lam, y, at, Q, R, S_bar, cfg):
             if g != 0.0:
                 return NOT_PD, EQ15_MATRIX, min_eig, gamma_max, g, feasible
             spd_inverse_from_factor(A_factor_inv, n, PM_inv)                   # E = A
-        for i in range(n):                                                     # (10)
-            for b in range(q):
-                v = 0.0
-                for j in range(n):
-                    v += PM_inv[i, j] * HtRinv[j, b]
-                K[i, b] = v
+        if cfg.posterior:   # (10) a-posteriori: K = P H^T (H P H^T + R)^-1, as the EKF's
+            if not covariance_form(P, q, ws.H_k, ws.R_k, ws.T, E, L, L_inv, ws.R_inv, K,
+                                   ws.A_inv):
+                return NOT_PD, R_MATRIX, min_eig, gamma_max, g, feasible
+        else:
+            for i in range(n):                                                 # (10)
+                for b in range(q):
+                    v = 0.0
+                    for j in range(n):
+                        v += PM_inv[i, j] * HtRinv[j, b]
+                    K[i, b] = v
     predicted_state(x, at.fx, F, at.fH, Pbar, K, ws.y_res, q, second, ws.Ky, ws.x_post,
                     ws.x_next)                                                 # (11)
     if second:

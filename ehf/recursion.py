@@ -1,4 +1,5 @@
-"""The paper's Eqs. 10-15, once: the step shared by the EKF, the EHF and the SOEHF.
+"""The paper's Eqs. 10-15, once: the step shared by the EKF, the EHF, the SOEHF and the
+a-posteriori EHF.
 
 One-step predictor form (Silva, Kuga & Zanardi; ``docs/model.md``)::
 
@@ -17,7 +18,12 @@ The rungs of the ladder switch parts on:
 * EKF (``hinf=False, second=False``): ``gamma = 0``, no Eq. 15 work at all, so
   ``E_k = A_k`` and ``K_k = P H^T (H P H^T + R)^-1``;
 * EHF (``hinf=True, second=False``): Eq. 15 checked at every step, ``Pbar = 0``;
-* SOEHF (``hinf=True, second=True``): all of it.
+* SOEHF (``hinf=True, second=True``): all of it;
+* the a-posteriori (central) EHF (``hinf=True, posterior=True``): the EHF with the gain
+  ``K_k = P_k H_k^T (H_k P_k H_k^T + R)^-1 = A_k^-1 H_k^T R^-1``, the Kalman form of the
+  gain with the H-infinity ``P_k`` of Eq. 12 (Hassibi, Sayed & Kailath 1999; Simon 2006,
+  ch. 11). Its filtered estimate ``x_k + K_k y~_k`` is the one with the promise of Eq. 6,
+  and for it Eq. 15 at every step is exactly the condition (:mod:`ehf.guarantee`).
 
 ``P_k M_k^-1`` is the inverse of ``E_k``, computed from a Cholesky factor: it exists
 exactly when Eq. 15 holds, and it is symmetric by construction.
@@ -521,7 +527,8 @@ def step(x, P, Pbar, lam, y, at, Q, R, S_bar, cfg):
             ce_inv = tril_inverse(ce)
     PM_inv = spd_inverse_from_factor(ce_inv)                                   # P_k M_k^-1
 
-    K = gain(PM_inv, HtRinv)                                                   # (10)
+    # (10); the a-posteriori rung's gain is P H^T (H P H^T + R)^-1 = A^-1 H^T R^-1
+    K = gain(spd_inverse_from_factor(ca_inv) if cfg.posterior else PM_inv, HtRinv)
     x_next = predicted_state(at.fx, at.F, K, y_res, at.fH, Pbar, cfg.second)   # (11)
     Pbar_next, lam_next = Pbar, lam
     if cfg.second:
@@ -660,7 +667,8 @@ def choice(value, allowed, name):
 #: The layout of a filter's scalar parameters as the steps of both engines read them
 #: (:attr:`Parameters.config`): one record, its fields named as in :class:`Parameters`
 #: (the policy by its index in :data:`POLICIES`, ``G_is_M`` for ``G == "M"``).
-CONFIG = np.dtype([("hinf", np.bool_), ("second", np.bool_), ("gamma", np.float64),
+CONFIG = np.dtype([("hinf", np.bool_), ("second", np.bool_), ("posterior", np.bool_),
+                   ("gamma", np.float64),
                    ("s_scalar", np.float64), ("policy", np.int64), ("margin", np.float64),
                    ("G_is_M", np.bool_), ("eta", np.float64), ("xi", np.float64),
                    ("gate", np.float64)])
@@ -681,8 +689,9 @@ class Parameters:
     Q, R : array_like
         Process weight (n, n), positive semidefinite, and measurement weight (m, m),
         positive definite.
-    hinf, second : bool
-        The rung: EKF (False, False), EHF (True, False), SOEHF (True, True).
+    hinf, second, posterior : bool
+        The rung: EKF (all False), EHF (``hinf``), SOEHF (``hinf, second``), the
+        a-posteriori EHF (``hinf, posterior``).
     gamma : float
         Performance parameter of Eqs. 6 and 15, ``>= 0`` (ignored by the EKF). Its scale
         is the inverse square of the state's units (Eq. 15 compares ``gamma S_bar`` with
@@ -706,6 +715,7 @@ class Parameters:
     R: np.ndarray
     hinf: bool = False
     second: bool = False
+    posterior: bool = False
     gamma: float = 0.0
     S_bar: np.ndarray | None = None
     infeasible: str = POLICIES[0]
@@ -728,8 +738,11 @@ class Parameters:
         gamma = finite_scalar(self.gamma, "gamma")
         if gamma < 0:
             raise ValueError(f"gamma must be >= 0, got {gamma}")
-        if self.second and not self.hinf:
-            raise ValueError("a second-order filter is an H-infinity filter: second needs hinf")
+        if (self.second or self.posterior) and not self.hinf:
+            raise ValueError("the second-order and the a-posteriori filters are H-infinity "
+                             "filters: second and posterior need hinf")
+        if self.second and self.posterior:
+            raise ValueError("the a-posteriori rung is first order: posterior excludes second")
         eta, xi, margin = (finite_scalar(self.eta, "eta"), finite_scalar(self.xi, "xi"),
                            finite_scalar(self.margin, "margin"))
         if not 0 < eta <= 1:
@@ -743,7 +756,8 @@ class Parameters:
         s_scalar = float(d) if d > 0 and np.array_equal(S_bar, d * np.eye(n)) else 0.0
         values = dict(Q=_frozen(symmetric(Q, n, "Q", definite=False)),
                       R=_frozen(symmetric(R, R.shape[0], "R")), hinf=bool(self.hinf),
-                      second=bool(self.second), gamma=gamma if self.hinf else 0.0,
+                      second=bool(self.second), posterior=bool(self.posterior),
+                      gamma=gamma if self.hinf else 0.0,
                       S_bar=_frozen(S_bar), infeasible=choice(self.infeasible, POLICIES,
                                                               "infeasible"),
                       margin=margin, G=choice(self.G, G_CHOICES, "G"), eta=eta, xi=xi,
@@ -755,7 +769,8 @@ class Parameters:
     def config(self):
         """The scalar parameters as both engines' steps take them: a one-row, read-only
         record array of :data:`CONFIG` (``config[0]`` is the ``cfg`` of :func:`step`)."""
-        values = dict(hinf=self.hinf, second=self.second, gamma=self.gamma,
+        values = dict(hinf=self.hinf, second=self.second, posterior=self.posterior,
+                      gamma=self.gamma,
                       s_scalar=self.s_scalar, policy=self.policy_code, margin=self.margin,
                       G_is_M=self.G == "M", eta=self.eta, xi=self.xi, gate=self.gate)
         assert tuple(values) == CONFIG.names, "Parameters.config and CONFIG disagree"

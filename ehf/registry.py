@@ -69,7 +69,7 @@ class Filter:
     @property
     def rung(self):
         """The flags of its rung as :class:`ehf.recursion.Parameters` takes them."""
-        return dict(hinf=self.hinf, second=self.second)
+        return dict(hinf=self.hinf, second=self.second, posterior=self.posterior)
 
     @property
     def guaranteed(self):
@@ -104,6 +104,8 @@ FILTERS = (
            family="unscented"),
     Filter("mekf", "MEKF (quaternion)", "MEKF", "#ff7f0e",
            dict(lw=1.2, ls=(0, (5, 1, 1, 1)), zorder=2.8), family="multiplicative"),
+    Filter("aehf", "A-posteriori EHF", "AEHF", "#8c564b",
+           dict(lw=1.0, ls=(0, (3, 1, 1, 1, 1, 1)), zorder=2.4), hinf=True, posterior=True),
 )
 #: The truth, drawn beside the filters in the figures.
 TRUTH = dict(color="black", label="truth", style=dict(lw=1.0, ls="--", zorder=4))

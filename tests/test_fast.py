@@ -9,7 +9,7 @@ import importlib.util
 import numpy as np
 import pytest
 
-from ehf import data
+from ehf import data, registry
 from ehf.options import Options
 from ehf.pipeline import arrays, run_arrays
 from ehf.recursion import FilterError
@@ -43,7 +43,7 @@ def assert_same(ref, fa, steps=slice(None), tol=1e-10):
     assert np.array_equal(ref.feasible[steps], fa.feasible[steps])
 
 
-@pytest.mark.parametrize("filter", ["ekf", "ehf", "soehf"])
+@pytest.mark.parametrize("filter", [f.name for f in registry.FILTERS if f.family == "extended"])
 @pytest.mark.parametrize("options", [Options(S_bar="si"), Options(gamma=1e-3),
                                      Options(G="I", gamma=1e-3),
                                      Options(gamma=1e-3, S_bar=(1, 1, 1, 0.5, 0.5, 0.5))],
@@ -86,7 +86,7 @@ def test_bounded_gamma_branch_agrees_while_the_problem_is_well_conditioned(defau
     assert_same(ref, fa, window, tol=1e-12 * growth)
 
 
-@pytest.mark.parametrize("filter", ["ehf", "soehf"])
+@pytest.mark.parametrize("filter", registry.HINF)
 def test_the_default_guard_at_the_paper_gamma_agrees_over_the_whole_record(default, filter):
     """The guard keeps P bounded, so the engines agree to rounding over the whole record,
     where the bound policy parts them after a few dozen steps."""

@@ -300,3 +300,59 @@ def test_compare_reports_the_energy_ratio_beside_its_bound():
                                    v, R)
         assert first.loc[name, "energy_ratio"] == pytest.approx(J, rel=1e-12)
         assert 0 < J < first.loc[name, "energy_bound"]
+
+
+# ----------------------------------------------------------------------------- the a-posteriori EHF
+
+def test_a_posteriori_filter_keeps_the_promise_where_the_paper_filter_breaks_it():
+    """The a-posteriori (central) EHF, "aehf", with the gain P H^T (H P H^T + R)^-1 on the
+    filtered estimate: on the 2-state model at gamma = 0.23, where Eq. 15 holds at every
+    step and the a-priori condition does not, the paper's predictor-form filter reaches
+    J = 58.6 (test_finding_eq15_at_every_step_is_not_enough); the a-posteriori one stays
+    below 1/gamma = 4.35, with its worst case realised by a run and unbeaten by the ascent."""
+    wc = adversarial_disturbances(F, H, Q, R, P0, GAMMA_GAP, N, filter="aehf", starts=2,
+                                  iterations=5)
+    assert wc.estimate == "filtered"                # the estimate its promise is about
+    assert wc.feasible and not wc.prior_ok
+    assert wc.J_max < wc.bound
+    assert wc.J_max == pytest.approx(4.26, abs=0.01)   # the issue's independent check
+    assert wc.J_realised == pytest.approx(wc.J_max, rel=1e-9)
+    assert wc.ascent_max <= wc.J_max * (1 + 1e-9)
+
+
+def test_a_posteriori_filter_on_the_scalar_step_that_breaks_the_filtered_estimate():
+    """P0 = 1, R = 10, gamma = 0.99 (test_finding_filtered_estimate_has_no_guarantee): the
+    paper's filtered estimate reaches 8.27 > 1/gamma; the a-posteriori gain 1/11 keeps
+    ``J_max = (1 - K)^2 P0 + K^2 R = 100/121 + 10/121 = 0.909 < 1.0101``."""
+    wc = adversarial_disturbances([[1.0]], [[1.0]], [[1.0]], [[10.0]], [[1.0]], 0.99, 1,
+                                  filter="aehf", starts=1, iterations=3)
+    assert wc.J_max == pytest.approx(110 / 121, rel=1e-10) and wc.J_max < wc.bound
+
+
+def test_for_the_a_posteriori_filter_eq15_at_every_step_is_the_condition():
+    """Random 1-3 state systems, at gammas up to just below the Eq. 15 limit of the whole
+    run (beyond the a-priori limit where there is a gap): the a-posteriori filter's worst
+    case is below 1/gamma wherever Eq. 15 held at every step; above the limit Eq. 15 fails."""
+    rng = np.random.default_rng(19)
+    worst, gaps = 0.0, 0
+    for _ in range(40):
+        n, m = int(rng.integers(1, 4)), int(rng.integers(1, 3))
+        steps = int(rng.integers(2, 8))
+
+        def spd(k):
+            a = rng.normal(size=(k, k))
+            return a @ a.T + 0.1 * np.eye(k)
+
+        Fr, Hr = 0.8 * rng.normal(size=(n, n)), rng.normal(size=(m, n))
+        Qr, Rr, P0r, Sr = 0.3 * spd(n), 0.5 * spd(m), spd(n), 0.5 * spd(n)
+        g_prior, g_eq15 = gamma_limits(Fr, Hr, Qr, Rr, P0r, steps, S_bar=Sr)
+        gaps += g_eq15 > 1.05 * g_prior
+        for g in (0.5 * g_eq15, 0.99 * g_eq15):
+            wc = adversarial_disturbances(Fr, Hr, Qr, Rr, P0r, g, steps, S_bar=Sr,
+                                          filter="aehf", starts=0)
+            assert wc.feasible and wc.J_max < wc.bound
+            worst = max(worst, wc.J_max / wc.bound)
+        with pytest.raises(FilterError, match="Eq. 15 fails"):
+            adversarial_disturbances(Fr, Hr, Qr, Rr, P0r, 1.01 * g_eq15, steps, S_bar=Sr,
+                                     filter="aehf", starts=0)
+    assert gaps >= 10 and worst > 0.9                 # the cases reach close to the bound

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from ehf import recursion
+from ehf import recursion, registry
 from ehf.recursion import BOUND, EKF_STEP, GUARDED, OK, RAISE
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("numba") is None,
@@ -74,7 +74,8 @@ def case(rng, missing=(), big_residual=(), second=True):
 
 S_BARS = {"identity": np.eye(n), "scaled": 3.0 * np.eye(n),
           "attitude": np.diag([1.0] * 3 + [0.0] * 3), "graded": np.diag(10.0 ** np.arange(n))}
-RUNGS = {"ekf": (False, False), "ehf": (True, False), "soehf": (True, True)}
+#: Every rung of the extended ladder, from the registry: a filter added there is tested here.
+RUNGS = {f.name: f.rung for f in registry.FILTERS if f.family == "extended"}
 
 
 def eq15_limit(inputs, S_bar):
@@ -87,11 +88,10 @@ def eq15_limit(inputs, S_bar):
 
 def both(compiled, inputs, rung, gamma, S_bar, policy, G_is_M=True, gate=recursion.GATE):
     """``recursion.step`` and the kernel's on the same inputs and parameters."""
-    hinf, second = RUNGS[rung]
     x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R = inputs
     # R as given, even where it is not positive definite (the failure tests): the config
     # takes a valid R, and the step reads the given one.
-    p = recursion.Parameters(Q=Q, R=np.eye(m), hinf=hinf, second=second, gamma=gamma,
+    p = recursion.Parameters(Q=Q, R=np.eye(m), **RUNGS[rung], gamma=gamma,
                              S_bar=S_bar, infeasible=recursion.POLICIES[policy], margin=0.5,
                              G="M" if G_is_M else "I", eta=0.9, xi=1.3, gate=gate)
     args = (x, P, Pbar, lam, y, recursion.ModelAt(fx, F, fH, hx, H, hH), Q, R, S_bar)
@@ -126,7 +126,7 @@ def test_kernel_step_equals_recursion_step(compiled, rung, S_bar, policy):
     statuses = set()
     for trial in range(12):
         missing = [(), (0,), (2, 3), (0, 1, 2, 3)][trial % 4]
-        inputs = case(rng, missing=missing, second=RUNGS[rung][1])
+        inputs = case(rng, missing=missing, second=RUNGS[rung]["second"])
         # gamma from a tenth to ten times the step's limit, so both sides of Eq. 15 are met
         gamma = eq15_limit(inputs, S_BARS[S_bar]) * 10 ** rng.uniform(-1, 1)
         ref, got = both(compiled, inputs, rung, gamma, S_BARS[S_bar], policy)
