@@ -266,7 +266,7 @@ def compare(args):
     source = args.data or "default"
     path = data.shipped(source) if source in data.RECORDS else Path(source)
     filters = registry.check(f.strip() for f in args.filters.split(",") if f.strip())
-    options = Options(gamma=0.0 if args.gamma == "max" else args.gamma, eta=args.eta,
+    options = Options(gamma=args.gamma, eta=args.eta,
                       xi=args.xi, lambda0=args.lambda0,
                       x0=args.x0, S_bar=_s_bar(args.S_bar), G=args.G,
                       infeasible=args.infeasible, margin=args.margin,
@@ -279,19 +279,18 @@ def compare(args):
     progress.say(f"{path}: {len(record)} samples over "
                  f"{record['t'].iloc[-1] - record['t'].iloc[0]:.0f} s")
     _compile_notice(engine, progress)
-    if args.gamma == "max":
-        hinf = [f for f in filters if registry.is_hinf(f)]
-        limit = min((pipeline.gamma_limit(record, f, options, engine=engine) for f in hinf),
-                    default=0.0)
-        options = options.replace(gamma=limit)
-        print(f"gamma = max: {limit:.6g}, the largest gamma for which Eq. 15 held at every "
-              f"step of the whole run ({', '.join(hinf) or 'no H-infinity filter'})")
     start = time.perf_counter()
     try:
         estimates, metrics, _ = pipeline.compare(record, filters, options, engine=engine,
                                                  progress=progress)
     except FilterError as exc:
         raise ValueError(str(exc)) from None
+    if options.gamma == opt.GAMMA_MAX:
+        hinf = [f for f in filters if registry.is_hinf(f)]
+        limit = float(metrics.loc[metrics["filter"].isin(hinf), "gamma"].max()) if hinf else 0.0
+        options = options.replace(gamma=limit)
+        print(f"gamma = max: {limit:.6g}, the largest gamma for which Eq. 15 held at every "
+              f"step of the whole run ({', '.join(hinf) or 'no H-infinity filter'})")
     first = metrics.drop_duplicates("filter").set_index("filter")
     stopped = first.query("status != 'ok'")
     for message in stopped["message"]:

@@ -31,6 +31,17 @@ __all__ = ["Options", "FILTERS", "PAPER_FILTERS", "ENGINES", "POLICIES", "G_CHOI
            "DSS_FORMS", "S_BAR", "PAPER", "check_filters"]
 
 
+#: The value of ``gamma`` that asks for the largest one the record allows (:class:`Options`).
+GAMMA_MAX = "max"
+
+
+def _gamma_value(value):
+    """``gamma`` as a finite float, or a ValueError that names the choices."""
+    if isinstance(value, str):
+        raise ValueError(f"gamma must be a number >= 0 or {GAMMA_MAX!r}, got {value!r}")
+    return recursion.finite_scalar(value, "gamma")
+
+
 def _matrix_or_none(value, name):
     if value is None:
         return None
@@ -55,8 +66,11 @@ class Options:
 
     Parameters
     ----------
-    gamma : float
-        Performance parameter of Eqs. 6 and 15, ``>= 0`` (EHF, SOEHF).
+    gamma : float or "max"
+        Performance parameter of Eqs. 6 and 15, ``>= 0`` (the H-infinity filters), or
+        :data:`GAMMA_MAX`: the largest gamma for which Eq. 15 holds at every step of every
+        H-infinity filter's whole run on the record, found when the record is known
+        (:func:`ehf.pipeline.resolve_gamma`; :meth:`parameters` refuses it before).
     eta, xi, lambda0 : float
         Eqs. 14 and 13 (SOEHF): forgetting factor ``0 < eta <= 1``, regularisation
         ``xi > 0``, initial Lagrange multiplier (every component).
@@ -86,7 +100,7 @@ class Options:
         For any value out of range, of the wrong shape or not among the choices.
     """
 
-    gamma: float = PAPER["gamma"]
+    gamma: float | str = PAPER["gamma"]
     eta: float = PAPER["eta"]
     xi: float = PAPER["xi"]
     lambda0: float = PAPER["lambda0"]
@@ -115,7 +129,9 @@ class Options:
         elif S_bar not in S_BAR:
             raise ValueError(f"S_bar must be one of {tuple(S_BAR)}, six diagonal values or "
                              f"a 6x6 matrix; got {S_bar!r}")
-        normal = dict(gamma=recursion.finite_scalar(self.gamma, "gamma"),
+        gamma = (GAMMA_MAX if isinstance(self.gamma, str) and self.gamma == GAMMA_MAX
+                 else _gamma_value(self.gamma))
+        normal = dict(gamma=gamma,
                       eta=recursion.finite_scalar(self.eta, "eta"),
                       xi=recursion.finite_scalar(self.xi, "xi"),
                       lambda0=recursion.finite_scalar(self.lambda0, "lambda0"),
@@ -128,8 +144,9 @@ class Options:
             object.__setattr__(self, name, value)
         recursion.choice(self.kinematics, KINEMATICS, "kinematics")
         recursion.choice(self.dss, DSS_FORMS, "dss")
-        # Everything else is checked by building what a run builds, at a nominal interval.
-        self.parameters("soehf", dt=1.0)
+        # Everything else is checked by building what a run builds, at a nominal interval
+        # (with a stand-in gamma where it is found from the record later).
+        (self if gamma != GAMMA_MAX else self.replace(gamma=0.0)).parameters("soehf", dt=1.0)
         self.initial_state()
 
     def replace(self, **changes):
@@ -151,7 +168,13 @@ class Options:
                      for v, d in ((self.P0, P0d), (self.Q, Qd), (self.R, Rd)))
 
     def parameters(self, filter, dt):
-        """The validated :class:`ehf.recursion.Parameters` of ``filter`` at interval ``dt``."""
+        """The validated :class:`ehf.recursion.Parameters` of ``filter`` at interval ``dt``.
+
+        Raises a ValueError while ``gamma`` is :data:`GAMMA_MAX` (it depends on a record:
+        :func:`ehf.pipeline.resolve_gamma` replaces it by its value)."""
+        if self.gamma == GAMMA_MAX:
+            raise ValueError("gamma = 'max' is found from a record: resolve it first with "
+                             "ehf.pipeline.resolve_gamma (ehf.compare and ehf.run do)")
         _, Q, R = self.matrices(dt)
         p = recursion.Parameters(Q=Q, R=R, **registry.get(filter).rung, gamma=self.gamma,
                                  S_bar=self.S_bar_matrix(), infeasible=self.infeasible,

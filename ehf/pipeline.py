@@ -20,7 +20,7 @@ import pandas as pd
 
 from . import data, filters as reference, metrics, registry, tuning
 from .cbers2 import GYRO, MEASUREMENTS, STATE, SUN
-from .options import ENGINES, Options
+from .options import ENGINES, GAMMA_MAX, Options
 from .recursion import FilterError
 
 ESTIMATE_COLUMNS = (("t", "filter") + STATE + tuple(f"P_{s}" for s in STATE) + ("feasible",))
@@ -200,7 +200,9 @@ def run(record, filter="soehf", options=Options(), engine="auto"):
         diagonal of P as ``P_phi ... P_eps_z`` and ``feasible`` (Eq. 15 held).
     """
     record = data.validate(record, source="record")
-    result = run_arrays(arrays(record), filter, options, engine)
+    a = arrays(record)
+    engine = resolve_engine(engine)
+    result = run_arrays(a, filter, resolve_gamma(a, (filter,), options, engine), engine)
     return to_frame(record["t"].to_numpy(dtype=float), filter, result)
 
 
@@ -317,6 +319,7 @@ def compare(record, filters=registry.PAPER, options=Options(), engine="auto", pr
     w = metrics.converged_window(t)
     a = arrays(record)
     engine = resolve_engine(engine)
+    options = resolve_gamma(a, filters, options, engine)
 
     def one(name):
         report = (lambda k, n: progress(name, k, n)) if progress else None
@@ -353,11 +356,23 @@ def compare(record, filters=registry.PAPER, options=Options(), engine="auto", pr
         m["rejected"] = int(res.rejected.sum())
         m["energy_ratio"] = energy_ratio(res, a, disturbance, denominator, name)
         g = nominal_gamma(name, options)
+        m["gamma"] = g
         m["energy_bound"] = 1.0 / g if g > 0 else np.inf
         m["gaps"] = len(a.time.gaps)
         m["longest_gap"] = a.time.longest_gap
         rows.append(m)
     return pd.concat(frames, ignore_index=True), pd.concat(rows, ignore_index=True), results
+
+
+def resolve_gamma(a, filters, options, engine="auto"):
+    """``options`` with ``gamma = "max"`` (:data:`ehf.options.GAMMA_MAX`) replaced by its
+    value on the record ``a``: the smallest :func:`gamma_limit` of the H-infinity filters
+    among ``filters`` (0 where there is none); other options as they are."""
+    if options.gamma != GAMMA_MAX:
+        return options
+    engine = resolve_engine(engine)
+    return options.replace(gamma=min((limit_on_arrays(a, f, options, engine=engine)
+                                      for f in filters if registry.is_hinf(f)), default=0.0))
 
 
 def gamma_limit(record, filter="ehf", options=Options(), rtol=0.01, engine="auto"):
@@ -390,12 +405,17 @@ def gamma_limit(record, filter="ehf", options=Options(), rtol=0.01, engine="auto
     assumes the feasible gammas form an interval ``[0, limit)``, as they did in every case
     tried. Each probe is one run of the filter (about 0.1 s on the compiled engine).
     """
+    return limit_on_arrays(arrays(data.validate(record, source="record")), filter, options,
+                           rtol, engine)
+
+
+def limit_on_arrays(a, filter="ehf", options=Options(), rtol=0.01, engine="auto"):
+    """:func:`gamma_limit` on a record's :func:`arrays`."""
     if not registry.is_hinf(filter):
         raise ValueError(f"gamma_limit needs an H-infinity filter ({', '.join(registry.HINF)}), "
                          f"got {filter!r}")
     if not rtol > 0:
         raise ValueError(f"rtol must be > 0, got {rtol}")
-    a = arrays(data.validate(record, source="record"))
     engine = resolve_engine(engine)
 
     def feasible(gamma):
