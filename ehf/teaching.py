@@ -20,6 +20,7 @@ The scalar examples are chosen so that the answers can be written down by hand:
 from __future__ import annotations
 
 import inspect
+from fractions import Fraction
 
 import numpy as np
 import pandas as pd
@@ -59,15 +60,16 @@ def interactive(plot, **sliders):
 # ----------------------------------------------------------------------------- one step of the game
 
 def scalar_game(p, r, gamma, s=1.0, xhat0=0.0, y=1.0):
-    """One step of the game of Eq. 9 for a scalar state with prior ``xhat0`` and measurement ``y``.
+    """The first step of the paper's game (Eq. 9) for a scalar state, ``F = H = 1``, ``Q = 0``.
 
-    The cost, multiplied by gamma, is ``gamma s (x - xhat)^2 - (x - xhat0)^2 / p - (y - x)^2 / r``.
-    The adversary picks the true ``x`` (that is, the initial error and the measurement noise);
-    the estimator picks ``xhat``. The payoff is a parabola in ``x`` with curvature ``-2 a``,
-    ``a = 1/p + 1/r - gamma s`` (the Eq. 15 quantity). Where ``a > 0`` the adversary's best
-    reply exists and the estimator's worst-case cost is a parabola in ``xhat`` with its minimum
-    at the information-weighted estimate ``(xhat0/p + y/r) / (1/p + 1/r)``; where ``a <= 0``
-    the adversary's payoff is unbounded for every ``xhat``: no minimiser exists.
+    The paper's estimate at step k is made *before* ``y_k`` (the predictor form). So the
+    ``k = 0`` error term uses the prior ``xhat0``, which no measurement can change: with the
+    initial error ``e0 = x - xhat0`` and the measurement noise ``v0 = y - x``, that term of
+    gamma times Eq. 9 is ``(gamma s - 1/p) e0^2 - v0^2 / r``. The adversary's best ``v0`` is 0,
+    and ``e0`` is then bounded only while the *a-priori condition* ``1/p - gamma s > 0`` holds.
+    ``y`` is used for the next estimate, ``xhat1``: the minimiser over ``xhat1`` of the worst
+    case of the two-step cost is ``xhat0 + K (y - xhat0)`` with ``K = (1/r) / (1/p + 1/r -
+    gamma s)`` (Eqs. 10-11), which exists while Eq. 15, ``1/p + 1/r - gamma s > 0``, holds.
 
     Parameters
     ----------
@@ -81,62 +83,146 @@ def scalar_game(p, r, gamma, s=1.0, xhat0=0.0, y=1.0):
     Returns
     -------
     dict
-        ``a`` (Eq. 15 value), ``gamma_max`` (``(1/p + 1/r) / s``), ``xhat`` (the minimiser, NaN
-        when none exists), ``curvature`` (second derivative of the worst-case cost in xhat,
-        ``inf`` when none exists), ``payoff(x, xhat)`` and ``worst(xhat)`` (callables).
+        ``prior`` (``1/p - gamma s``), ``eq15`` (``1/p + 1/r - gamma s``), ``gamma_prior``
+        and ``gamma_eq15`` (the gamma at which each reaches 0), ``xhat`` (the next estimate
+        ``xhat1``, NaN where Eq. 15 fails), ``kalman`` (``xhat1`` at gamma = 0), ``J_max``
+        (the worst energy ratio of the one-step game, ``p s``: the k = 0 term alone),
+        ``bound`` (``1/gamma``) and ``payoff(e0)`` (gamma times the k = 0 term at ``v0 = 0``).
     """
     if not (p > 0 and r > 0 and gamma >= 0 and s >= 0):
         raise ValueError("p and r must be > 0, gamma and s >= 0")
-    info = 1.0 / p + 1.0 / r
-    a = info - gamma * s
-    m = xhat0 / p + y / r
-
-    def payoff(x, xhat):
-        x = np.asarray(x, dtype=float)
-        return gamma * s * (x - xhat) ** 2 - (x - xhat0) ** 2 / p - (y - x) ** 2 / r
-
-    def worst(xhat):
-        xhat = np.asarray(xhat, dtype=float)
-        if a <= 0:
-            return np.full(xhat.shape, np.inf)
-        b = m - gamma * s * xhat
-        c = gamma * s * xhat ** 2 - xhat0 ** 2 / p - y ** 2 / r
-        return c + b ** 2 / a
-
-    exists = a > 0
-    return dict(a=a, gamma_max=np.inf if s == 0 else info / s,
-                xhat=m / info if exists else np.nan,
-                curvature=2 * gamma * s * info / a if exists else np.inf,
-                payoff=payoff, worst=worst)
+    prior = 1.0 / p - gamma * s
+    eq15 = prior + 1.0 / r
+    return dict(prior=prior, eq15=eq15,
+                gamma_prior=np.inf if s == 0 else 1.0 / (p * s),
+                gamma_eq15=np.inf if s == 0 else (1.0 / p + 1.0 / r) / s,
+                xhat=xhat0 + (y - xhat0) / (r * eq15) if eq15 > 0 else np.nan,
+                kalman=xhat0 + (y - xhat0) / (r * (1.0 / p + 1.0 / r)),
+                J_max=p * s, bound=np.inf if gamma == 0 else 1.0 / gamma,
+                payoff=lambda e0: (gamma * s - 1.0 / p) * np.asarray(e0, dtype=float) ** 2)
 
 
-def plot_scalar_game(gamma, p=1.0, r=1.0, s=1.0, xhat0=0.0, y=1.0):
-    """The adversary's payoff against the true state, and the estimator's worst-case cost."""
-    g = scalar_game(p, r, gamma, s, xhat0, y)
-    fig, (left, right) = _figure(2, 4.6, 3.0)
-    x = np.linspace(-4, 5, 401)
-    xhat = g["xhat"] if np.isfinite(g["xhat"]) else (xhat0 / p + y / r) / (1 / p + 1 / r)
-    left.plot(x, g["payoff"](x, xhat), color=COLORS["ehf"])
-    left.axvline(xhat, color="0.5", ls=":", lw=1)
-    left.set(xlabel="true state x chosen by the adversary [state unit]",
-             ylabel="γ × cost of Eq. 9 [1]", ylim=(-25, 10),
-             title=f"adversary's payoff at x̂ = {xhat:.2f}")
-    right.set(xlabel="estimate x̂ [state unit]", ylabel="worst case over x [1]",
-              title=f"Eq. 15: 1/p + 1/r − γs = {g['a']:.2f}")
-    xh = np.linspace(-1.5, 2.5, 201)
-    if g["a"] > 0:
-        right.plot(xh, g["worst"](xh), color=COLORS["ehf"])
-        right.plot([g["xhat"]], [g["worst"](g["xhat"])], "o", color="black",
-                   label=f"minimiser x̂ = {g['xhat']:.2f}")
-        right.set_ylim(-2, 12)
-        right.legend(loc="upper right", fontsize=8)
-    else:
-        right.set_ylim(-2, 12)
-        right.text(0.5, 0.5, "no minimiser:\nthe adversary's payoff\nis unbounded for every x̂",
-                   ha="center", va="center", transform=right.transAxes, color=COLORS["ehf"])
-    add_footer(fig, f"{FOOTER} · p = {p:g}, r = {r:g}, s = {s:g}, γ = {gamma:.3g}, "
-                    f"γ_max = {g['gamma_max']:.3g}")
+def two_step_worst(xhat1, p, r, gamma, s=1.0, xhat0=0.0, y=1.0):
+    """Worst case over the true ``x`` of gamma times the two-step cost, for a given ``xhat1``.
+
+    ``gamma s (x - xhat0)^2 + gamma s (x - xhat1)^2 - (x - xhat0)^2 / p - (y - x)^2 / r``
+    (``F = H = 1``, ``Q = 0``, so ``x_1 = x_0 = x``; ``v_1`` reaches no error and is 0). Its
+    curvature in ``x`` is ``-2 (eq15 - gamma s)``, ``eq15 - gamma s`` being the a-priori
+    condition at step 1; where that is not positive the worst case is ``inf``.
+    """
+    xhat1 = np.asarray(xhat1, dtype=float)
+    a = 1.0 / p + 1.0 / r - 2.0 * gamma * s          # minus half the curvature in x
+    if a <= 0:
+        return np.full(xhat1.shape, np.inf)
+    # the payoff is -a x^2 + 2 b x + c in the shifted x - xhat0
+    d1, dy = xhat1 - xhat0, y - xhat0
+    b = dy / r - gamma * s * d1
+    c = gamma * s * d1 ** 2 - dy ** 2 / r
+    return c + b ** 2 / a
+
+
+def scalar_game_table(gammas, p=1.0, r=1.0, s=1.0, y=1.0):
+    """The first step of the game at each gamma, with the package's EHF and the exact worst case.
+
+    For each gamma: the a-priori and Eq. 15 values, the next estimate from the formula of
+    :func:`scalar_game` and from one step of :class:`ehf.filters.EHF` (``infeasible="raise"``;
+    NaN where it stops), and the exact worst case ``J_max`` of the one-step game from
+    :func:`ehf.guarantee.adversarial_disturbances` against the bound ``1/gamma``.
+
+    Returns
+    -------
+    pandas.DataFrame
+    """
+    from .guarantee import adversarial_disturbances
+    rows = []
+    for g in gammas:
+        game = scalar_game(p, r, g, s, 0.0, y)
+        model = Linear(np.eye(1), np.eye(1))
+        f = EHF(model, [0.0], [[p]], [[0.0]], [[r]], gamma=g, S_bar=[[s]],
+                infeasible="raise", gate=np.inf)
+        try:
+            f.step(np.array([y]))
+            package = float(f.x[0])
+        except FilterError:
+            package = np.nan
+        if game["eq15"] > 0:
+            wc = adversarial_disturbances([[1.0]], [[1.0]], [[0.0]], [[r]], [[p]], g, 1,
+                                          S_bar=[[s]], starts=1, iterations=2)
+            J = wc.J_max
+        else:
+            J = np.nan                      # the filter cannot run: there is nothing to score
+        rows.append(dict(gamma=float(g), a_priori=game["prior"], eq15=game["eq15"],
+                         xhat1=game["xhat"], xhat1_package=package, J_max=J,
+                         bound=game["bound"]))
+    return pd.DataFrame(rows)
+
+
+def plot_scalar_game(gamma, p=1.0, r=1.0, s=1.0, y=1.0):
+    """Left: the adversary's k = 0 payoff against the initial error. Right: the next estimate
+    against gamma, with the ranges where the promise holds, where only Eq. 15 holds, and
+    where the filter cannot run."""
+    g = scalar_game(p, r, gamma, s, 0.0, y)
+    fig, (left, right) = _figure(2, 4.6, 3.1)
+    e0 = np.linspace(-3, 3, 301)
+    color = COLORS["ehf"] if g["prior"] > 0 else "black"
+    left.plot(e0, g["payoff"](e0), color=COLORS["ehf"])
+    left.axhline(0, color="black", lw=0.6)
+    verdict = ("bounded: the adversary's best e₀ is 0" if g["prior"] > 0 else
+               "unbounded: a large e₀ wins")
+    left.set(xlabel="initial error e₀ = x₀ − x̂₀ [state unit]",
+             ylabel="γ × k = 0 term of Eq. 9, v₀ = 0 [1]", ylim=(-10, 10),
+             title=f"1/p − γs = {g['prior']:.2f}: {verdict}")
+    left.title.set_fontsize(8)
+    right.axvspan(0, g["gamma_prior"], color="#d9f0d3", zorder=0,
+                  label="a-priori condition holds: J < 1/γ")
+    right.axvspan(g["gamma_prior"], g["gamma_eq15"], color="#fee0b6", zorder=0,
+                  label="only Eq. 15 holds: runs, no promise")
+    right.axvspan(g["gamma_eq15"], 3.0, color="0.85", zorder=0,
+                  label="Eq. 15 fails: the filter stops")
+    gg = np.linspace(0, g["gamma_eq15"] * 0.995, 300)
+    right.plot(gg, [scalar_game(p, r, v, s, 0.0, y)["xhat"] for v in gg], color=COLORS["ehf"],
+               label="next estimate x̂₁ (Eqs. 10–11)")
+    if np.isfinite(g["xhat"]):
+        right.plot([gamma], [g["xhat"]], "o", color=color)
+    right.axvline(gamma, color="black", lw=0.8, ls=":")
+    right.set(xlabel="γ [1/state unit²]", ylabel="x̂₁ [state unit]", xlim=(0, 3), ylim=(0, 5),
+              title=f"γ = {gamma:.3g}: x̂₁ = {g['xhat']:.3g}")
+    right.title.set_fontsize(8)
+    right.legend(fontsize=6.5, loc="upper left")
+    add_footer(fig, f"{FOOTER} · p = {p:g}, r = {r:g}, s = {s:g}, y = {y:g}, x̂₀ = 0, F = H = 1, "
+                    f"Q = 0, γ = {gamma:.3g}")
     return fig
+
+
+# ----------------------------------------------------------------------------- the teaching step
+
+def ehf_step(x, P, y, fx, F, hx, H, Q, R, gamma, S_bar):
+    """One step of the first-order EHF, Eqs. 10-12 and 15, in plain numpy.
+
+    The form to read and type; :func:`ehf.recursion.step` computes the same with Cholesky
+    factors, missing rows, policies and the second-order terms (``tests/test_teaching.py``
+    holds the two equal). ``fx, F, hx, H`` are ``f(x), F, h(x), H`` at ``x``.
+
+    Returns
+    -------
+    x_next, P_next : ndarray
+        The predicted estimate and matrix of the next step.
+    x_post : ndarray
+        The filtered estimate ``x + K (y - h(x))`` (the one the workbook reports).
+    prior_ok : bool
+        Whether the a-priori condition ``P^-1 - gamma S_bar > 0`` held at this step.
+    """
+    n = len(x)
+    R_inv = np.linalg.inv(R)
+    E = np.linalg.inv(P) - gamma * S_bar + H.T @ R_inv @ H           # the matrix of Eq. 15
+    if np.linalg.eigvalsh(E).min() <= 0:
+        raise ValueError("Eq. 15 fails: the adversary's payoff has no maximum at this gamma")
+    M = np.eye(n) - gamma * S_bar @ P + H.T @ R_inv @ H @ P           # M_k = P_k E_k
+    K = P @ np.linalg.inv(M) @ H.T @ R_inv                            # (10)
+    x_next = fx + F @ K @ (y - hx)                                    # (11)
+    P_next = F @ P @ np.linalg.inv(M) @ F.T + Q                       # (12)
+    prior_ok = np.linalg.eigvalsh(np.linalg.inv(P) - gamma * S_bar).min() > 0
+    return x_next, P_next, x + K @ (y - hx), prior_ok
 
 
 # ----------------------------------------------------------------------------- information form
@@ -154,7 +240,10 @@ def information_run(gamma, p0=1.0, r=4.0, s=1.0, N=100, outage=(20, 60)):
     dict
         ``predicted`` (N + 1,) information ``P_k^-1`` from the sum, ``observed`` (up to N,)
         ``1 / P_k`` read from the filter before each step, ``measured`` (N,) bool,
-        ``predicted_failure`` and ``observed_failure`` (step index, or None).
+        ``predicted_failure`` and ``observed_failure`` (step index, or None),
+        ``exact_failure`` (the same prediction in exact fractions of the decimal inputs) and
+        ``exact_smallest`` (the smallest exact information ``P_k+1^-1`` up to that step, a
+        ``Fraction``: 0 means the example sits on the edge).
     """
     measured = np.ones(N, dtype=bool)
     measured[outage[0]:outage[1]] = False
@@ -162,6 +251,15 @@ def information_run(gamma, p0=1.0, r=4.0, s=1.0, N=100, outage=(20, 60)):
     predicted = 1.0 / p0 + np.concatenate([[0.0], np.cumsum(gain)])
     bad = np.flatnonzero(predicted[1:] <= 0)
     predicted_failure = int(bad[0]) if bad.size else None
+    # the same sum in exact arithmetic: where it lands on 0 exactly, rounding decides the
+    # float prediction and the filter, and the example would teach nothing
+    info, exact_failure, smallest = 1 / Fraction(str(p0)), None, None
+    for k in range(N):
+        info += (1 / Fraction(str(r)) if measured[k] else 0) - Fraction(str(gamma)) * Fraction(str(s))
+        smallest = info if smallest is None else min(smallest, info)
+        if info <= 0:
+            exact_failure = k
+            break
     ys = np.where(measured, 1.0, np.nan)[:, None]
     model = Linear(np.eye(1), np.eye(1))
     if gamma == 0:
@@ -178,7 +276,8 @@ def information_run(gamma, p0=1.0, r=4.0, s=1.0, N=100, outage=(20, 60)):
             observed_failure = exc.step
             break
     return dict(predicted=predicted, observed=np.array(observed), measured=measured,
-                predicted_failure=predicted_failure, observed_failure=observed_failure)
+                predicted_failure=predicted_failure, observed_failure=observed_failure,
+                exact_failure=exact_failure, exact_smallest=smallest)
 
 
 def plot_information(gamma, p0=1.0, r=4.0, s=1.0, N=100, outage=(20, 60)):
@@ -272,17 +371,18 @@ def plot_step_response(gammas, q=1e-3, r=1.0, s=1.0, N=300, k_step=100, size=1.0
     fig, (left, right) = _figure(2, 4.8, 3.2)
     left.plot(truth, color=COLORS["truth"], lw=1.2, label="truth (jump at step "
               f"{k_step})")
+    # viridis up to 0.8 only: its yellow end is invisible on white
     cmap = __import__("matplotlib").colormaps["viridis"]
     for i, g in enumerate(gammas):
         x = _walk_filter(g, q, r, s).run((truth + noise)[:, None]).x[:, 0]
-        left.plot(x, color=cmap(i / max(1, len(gammas) - 1)), lw=0.9,
+        left.plot(x, color=cmap(0.8 * i / max(1, len(gammas) - 1)), lw=0.9,
                   label=f"γ = {g:g}" + (" (Kalman)" if g == 0 else ""))
     left.set(xlabel="step k", ylabel="estimate [state unit]", ylim=(-0.6, 1.6),
              title="one noisy record with an unmodelled jump")
     left.legend(fontsize=7, loc="upper left")
     for i, row in table.iterrows():
         right.plot(row["recovery_steps"], row["noise_std"], "o",
-                   color=cmap(i / max(1, len(gammas) - 1)))
+                   color=cmap(0.8 * i / max(1, len(gammas) - 1)))
         right.annotate(f"γ = {row['gamma']:g}", (row["recovery_steps"], row["noise_std"]),
                        textcoords="offset points", xytext=(5, 3), fontsize=8)
     right.set(xlabel=f"steps to recover to {int(10)} % of the jump", ylabel="error std "
@@ -329,16 +429,18 @@ def sensor_windows(record, columns=("dss1", "dss2")):
 
 
 def shade_windows(ax, windows, colors=("#fdd49e", "#c6dbef")):
-    """Shade the sensor windows of :func:`sensor_windows` on ``ax`` (x in minutes)."""
+    """Shade the sensor windows of :func:`sensor_windows` on ``ax`` (x in minutes).
+
+    Full-height, translucent bands (where both sensors see the sun they overlap), named in the
+    legend: a band of part of the height would read as a range of the y-axis.
+    """
     names = list(dict.fromkeys(w[0] for w in windows))
+    labelled = set()
     for name, a, b in windows:
         i = names.index(name)
-        ax.axvspan(a, b, ymin=i / len(names), ymax=(i + 1) / len(names),
-                   color=colors[i % len(colors)], zorder=0)
-    for i, name in enumerate(names):
-        ax.text(1.0, (i + 0.5) / len(names), f" {name.upper()} sees the sun",
-                transform=ax.transAxes, fontsize=7, va="center", ha="left",
-                color="0.3", rotation=90)
+        ax.axvspan(a, b, color=colors[i % len(colors)], alpha=0.55, lw=0, zorder=0,
+                   label=None if name in labelled else f"{name.upper()} sees the sun")
+        labelled.add(name)
 
 
 def eq15_along_run(record, options, gamma=0.0, stop_ok=False):
@@ -383,24 +485,69 @@ def eq15_along_run(record, options, gamma=0.0, stop_ok=False):
     return table
 
 
+def weakest_direction(record, options, steps):
+    """The direction the measurements inform least, along a CBERS-2 EKF run (reference engine).
+
+    At each of ``steps``: the smallest eigenvalue of ``P_k^-1 + H_k^T R^-1 H_k`` (the Eq. 15
+    matrix at gamma = 0, over the rows that measure at step k), its unit eigenvector (sign
+    chosen so that its largest component is positive) and the EKF's ``P_k`` of yaw. With
+    S_bar = I the per-step largest gamma of Eq. 15 is that eigenvalue, so this is the
+    direction in which gamma drains the information.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per step: ``minutes``, ``rows`` (how many measure), ``min_eig``
+        [1/deg², 1/(deg/h)²], the eigenvector's components ``phi .. eps_z`` and ``P_psi``
+        [deg²].
+    """
+    from .cbers2 import STATE
+    from .filters import step as filter_step
+    from .pipeline import arrays
+    a = arrays(record)
+    if np.any(a.substeps != 1):
+        raise ValueError("weakest_direction steps records without gaps only")
+    params = options.parameters("ekf", dt=a.dt_nominal)
+    state, model = options.initial_state(), options.model()
+    wanted, rows = set(int(k) for k in steps), []
+    for k in range(max(wanted) + 1):
+        if k in wanted:
+            present = ~np.isnan(a.y[k])
+            H = model.H(state.x, a.s[k])[present]
+            R = params.R[np.ix_(present, present)]
+            info = np.linalg.inv(state.P) + H.T @ np.linalg.inv(R) @ H
+            values, vectors = np.linalg.eigh(info)
+            v = vectors[:, 0] * np.sign(vectors[np.argmax(np.abs(vectors[:, 0])), 0])
+            rows.append(dict(step=k, minutes=(a.t[k] - a.t[0]) / 60.0, rows=int(present.sum()),
+                             min_eig=values[0], **dict(zip(STATE, v)), P_psi=state.P[2, 2]))
+        state = filter_step(model, params, state, a.y[k], (a.u[k], a.dt[k]), (a.s[k],),
+                            a.q_scale[k])[0]
+    return pd.DataFrame(rows).set_index("step")
+
+
 def plot_eq15_along_run(runs, windows, gammas=(("paper's γ = 1/3", 1 / 3),)):
     """Per-step largest gamma (log scale) of one or more runs, with the sensor windows shaded.
 
     ``runs`` maps a label to a table of :func:`eq15_along_run`.
     """
-    fig, (ax,) = _figure(1, 8.5, 3.4)
+    fig, (ax,) = _figure(1, 10.5, 3.4)
     shade_windows(ax, windows)
     colors = (COLORS["ekf"], COLORS["ehf"], COLORS["soehf"], COLORS["ukf"])
     for i, (label, table) in enumerate(runs.items()):
+        stop = table.attrs.get("stopped")
         ax.semilogy(table["minutes"], table["gamma_max"], color=colors[i % 4], lw=1,
-                    label=f"largest γ of Eq. 15, {label}")
+                    label=f"largest γ of Eq. 15, {label}"
+                    + ("" if stop is None else f": stops at {table['minutes'][stop]:.2g} min (×)"))
+        if stop is not None:          # a run that stops at once is otherwise a dot on the axis
+            ax.plot([table["minutes"][stop]], [table["gamma_max"][stop]], "x",
+                    color=colors[i % 4], ms=9, mew=2, clip_on=False, zorder=5)
     for label, g in gammas:
         ax.axhline(g, color="black", lw=0.8, ls=":")
-        ax.text(table["minutes"].iloc[0], g, " " + label, ha="left", va="bottom", fontsize=8)
+        ax.text(table["minutes"].iloc[-1], g, label + " ", ha="right", va="bottom", fontsize=8)
     ax.set(xlabel="time [min]", ylabel="γ [1/deg² and 1/(deg/h)²]",
            xlim=(table["minutes"].iloc[0], table["minutes"].iloc[-1]),
            title="Eq. 15 along the shipped CBERS-2 record (S̄ = I, deg and deg/h)")
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
     add_footer(fig, f"{FOOTER} · record default · EHF, Eq. 15 policy raise · engine numpy")
     return fig
 
@@ -495,7 +642,7 @@ def plot_second_order_sizes(table, windows, noise=0.05):
     ax.set(xlabel="time [min]", ylabel="|½ tr[∂²h/∂x² P̄]| [deg]",
            xlim=(table["minutes"].iloc[0], table["minutes"].iloc[-1]),
            title="second-order terms of the DSS residuals along the shipped record")
-    ax.legend(fontsize=7, loc="lower left", ncol=2)
+    ax.legend(fontsize=7, loc="lower left", ncol=3)
     add_footer(fig, f"{FOOTER} · record default · SOEHF at the paper's parameters · engine numpy")
     return fig
 
@@ -550,7 +697,7 @@ def angle_bias_limits(N=120, dt=0.5):
     return pd.DataFrame(rows).set_index(["units", "S_bar"])
 
 
-def energy_ratios(gammas, q=1e-3, r=1.0, p0=1.0, N=40, seeds=range(5)):
+def energy_ratios(gammas, q=1e-3, r=1.0, p0=1.0, N=40, seeds=range(50)):
     """Eq. 6 on the scalar random walk: the worst-case energy ratio of each gamma's filter
     (exact, :func:`ehf.guarantee.adversarial_disturbances`, predicted estimate) against the
     bound ``1/gamma``, and the ratio that Gaussian disturbances reach (``seeds``).
@@ -558,7 +705,9 @@ def energy_ratios(gammas, q=1e-3, r=1.0, p0=1.0, N=40, seeds=range(5)):
     Returns
     -------
     pandas.DataFrame
-        One row per gamma: ``gamma``, ``bound``, ``worst``, ``gaussian_median``.
+        One row per gamma: ``gamma``, ``bound``, ``worst``, ``gaussian_median`` (over the
+        records of ``seeds``), ``prior_ok`` (the a-priori condition held at every step, the
+        condition of the promise) and ``eq15_ok``.
     """
     from .guarantee import adversarial_disturbances, energy_ratio, linear_system, linear_filter
     from .guarantee import run_filter
@@ -574,13 +723,16 @@ def energy_ratios(gammas, q=1e-3, r=1.0, p0=1.0, N=40, seeds=range(5)):
             gauss.append(energy_ratio(run.predicted, np.eye(1), rec.truth[0], P0, rec.w[:N - 1],
                                       Q, rec.v, R))
         rows.append(dict(gamma=float(g), bound=np.inf if g == 0 else 1.0 / g,
-                         worst=wc.J_max, gaussian_median=float(np.median(gauss))))
-    return pd.DataFrame(rows)
+                         worst=wc.J_max, gaussian_median=float(np.median(gauss)),
+                         prior_ok=bool(wc.prior_ok), eq15_ok=bool(wc.feasible)))
+    table = pd.DataFrame(rows)
+    table.attrs["records"] = len(seeds)
+    return table
 
 
 def plot_energy_ratios(table):
     """Worst-case and Gaussian energy ratios of Eq. 5 against the bound 1/gamma of Eq. 6."""
-    fig, (ax,) = _figure(1, 6.0, 3.2)
+    fig, (ax,) = _figure(1, 8.4, 3.2)
     h = table[table["gamma"] > 0]
     k = table[table["gamma"] == 0]
     gg = np.linspace(h["gamma"].min(), h["gamma"].max(), 200)
@@ -588,19 +740,24 @@ def plot_energy_ratios(table):
     ax.plot(h["gamma"], h["worst"], "o-", color=COLORS["ehf"],
             label="worst case over all disturbances (EHF at γ)")
     ax.plot(h["gamma"], h["gaussian_median"], "s--", color=COLORS["ehf"], ms=4, lw=0.8,
-            label="Gaussian disturbances, median of 5")
+            label=f"Gaussian disturbances, median of {table.attrs.get('records', '?')} records")
     if len(k):
-        ax.axhline(float(k["worst"].iloc[0]), color=COLORS["ekf"], lw=1,
-                   label=f"Kalman filter's worst case: {float(k['worst'].iloc[0]):.2f}")
+        kalman = float(k["worst"].iloc[0])
+        ax.axhline(kalman, color=COLORS["ekf"], lw=1,
+                   label=f"Kalman filter's worst case: {kalman:.2f}")
+        # where the bound 1/gamma falls below the Kalman filter's worst case: from there on
+        # the promise says something the Kalman filter does not already deliver
+        ax.plot([1.0 / kalman], [kalman], "D", color="black", ms=5,
+                label=f"1/γ = Kalman's worst case at γ = {1.0 / kalman:.2f}")
     ax.set(xlabel="γ [1/state unit²]", ylabel="energy ratio J₁ of Eq. 5 [state unit²]",
            yscale="log", title="γ is a promise about the worst case")
-    ax.legend(fontsize=7, loc="upper right")
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5))
     add_footer(fig, f"{FOOTER} · scalar random walk, predicted estimate")
     return fig
 
 
 __all__ = [name for name in dir() if not name.startswith("_") and name not in (
-    "annotations", "inspect", "np", "pd", "recursion", "Linear", "EHF", "EKF", "COLORS",
+    "annotations", "inspect", "Fraction", "np", "pd", "recursion", "Linear", "EHF", "EKF", "COLORS",
     "LABELS", "add_footer", "FilterError")]
 
 

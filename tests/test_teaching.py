@@ -9,34 +9,109 @@ import pytest
 
 from ehf import data, teaching as T
 from ehf.options import Options
+from ehf.examples import Linear, Pendulum
+from ehf.filters import EHF
 from ehf.recursion import FilterError
 
 
-def test_scalar_game_minimiser_is_the_information_weighted_estimate_while_eq15_holds():
-    p, r, s, y, xhat0 = 2.0, 0.5, 1.0, 1.3, -0.4
-    for gamma in (0.5, 1.0, 2.4):       # (at gamma = 0 the cost does not depend on xhat)
-        g = T.scalar_game(p, r, gamma, s, xhat0, y)
-        assert g["a"] == pytest.approx(1 / p + 1 / r - gamma * s)
-        grid = np.linspace(-3, 3, 60001)
-        worst = g["worst"](grid)
-        assert grid[np.argmin(worst)] == pytest.approx(g["xhat"], abs=2e-4)
-        assert g["xhat"] == pytest.approx((xhat0 / p + y / r) / (1 / p + 1 / r))
-        # the adversary's best reply: the maximum of the payoff over x is the worst case
-        x = np.linspace(-50, 50, 200001)
-        assert g["payoff"](x, 0.3).max() == pytest.approx(float(g["worst"](0.3)), abs=1e-6)
-    beyond = T.scalar_game(p, r, 2.6, s, xhat0, y)
-    assert beyond["a"] < 0 and np.isnan(beyond["xhat"]) and np.isinf(beyond["worst"](0.0))
-    assert T.scalar_game(p, r, 0.0)["gamma_max"] == pytest.approx(2.5)
+def test_scalar_game_next_estimate_is_the_package_ehf_and_the_minimax_of_the_two_step_cost():
+    p, r, s, y = 2.0, 0.5, 1.0, 1.3
+    model = Linear(np.eye(1), np.eye(1))
+    for gamma in (0.1, 0.3, 0.45, 1.2, 2.4):   # a-priori limit 1/(p s) = 0.5, Eq. 15 limit 2.5
+        g = T.scalar_game(p, r, gamma, s, 0.0, y)
+        assert g["prior"] == pytest.approx(1 / p - gamma * s)
+        assert g["eq15"] == pytest.approx(1 / p + 1 / r - gamma * s)
+        f = EHF(model, [0.0], [[p]], [[0.0]], [[r]], gamma=gamma, S_bar=[[s]],
+                infeasible="raise", gate=np.inf)
+        f.step(np.array([y]))
+        assert f.x[0] == pytest.approx(g["xhat"], rel=1e-12)
+        assert g["xhat"] != pytest.approx(g["kalman"], rel=1e-3)     # it moves with gamma
+        if 1 / p + 1 / r - 2 * gamma * s > 0:          # the a-priori condition at step 1
+            grid = np.linspace(-5, 10, 150001)
+            worst = T.two_step_worst(grid, p, r, gamma, s, 0.0, y)
+            assert grid[np.argmin(worst)] == pytest.approx(g["xhat"], abs=2e-4)
+            # the worst case is the maximum over the true state of the payoff
+            x = np.linspace(-60, 60, 240001)
+            payoff = (gamma * s * x ** 2 + gamma * s * (x - 0.7) ** 2 - x ** 2 / p
+                      - (y - x) ** 2 / r)
+            assert payoff.max() == pytest.approx(float(T.two_step_worst(0.7, p, r, gamma, s,
+                                                                        0.0, y)), abs=1e-5)
+    beyond = T.scalar_game(p, r, 2.6, s, 0.0, y)
+    assert beyond["eq15"] < 0 and np.isnan(beyond["xhat"])
+    assert T.scalar_game(p, r, 0.0)["gamma_eq15"] == pytest.approx(2.5)
+    assert T.scalar_game(p, r, 0.0)["gamma_prior"] == pytest.approx(0.5)
 
 
-@pytest.mark.parametrize("gamma", [0.0, 0.05, 0.1, 0.2, 0.3])
+def test_scalar_game_promise_needs_the_a_priori_condition_not_eq15():
+    """The primer's slider at p = r = s = 1: Eq. 15 holds below gamma = 2, the promise only
+    below gamma = 1, because the k = 0 term alone gives J_max = p s = 1."""
+    t = T.scalar_game_table([0.5, 1.5, 1.9, 2.5]).set_index("gamma")
+    assert t.loc[1.5, "xhat1_package"] == pytest.approx(2.0, rel=1e-12)
+    for g in (1.5, 1.9):
+        assert t.loc[g, "eq15"] > 0 and t.loc[g, "a_priori"] < 0
+        assert t.loc[g, "J_max"] == pytest.approx(1.0, rel=1e-9) and t.loc[g, "J_max"] > t.loc[g, "bound"]
+    assert t.loc[0.5, "J_max"] < t.loc[0.5, "bound"]
+    assert np.isnan(t.loc[2.5, "xhat1_package"]) and np.isnan(t.loc[2.5, "J_max"])
+    np.testing.assert_allclose(t["xhat1"].dropna(), t["xhat1_package"].dropna(), rtol=1e-12)
+
+
+@pytest.mark.parametrize("gamma", [0.0, 0.05, 0.095, 0.13, 0.27])
 def test_information_form_predicts_the_step_at_which_the_filter_stops(gamma):
     run = T.information_run(gamma)
-    assert run["predicted_failure"] == run["observed_failure"]
+    assert run["predicted_failure"] == run["observed_failure"] == run["exact_failure"]
+    assert run["exact_smallest"] != 0              # off the edge: rounding cannot decide it
     n = len(run["observed"])
     assert np.abs(run["observed"] - run["predicted"][:n]).max() < 1e-10
-    if gamma == 0.0:
+    if gamma in (0.0, 0.05, 0.095):
         assert run["observed_failure"] is None
+
+
+def test_on_the_edge_exact_and_float_predictions_can_differ():
+    """gamma = 0.1, 0.2, 0.3 put the information exactly on 0 (the primer's exercise)."""
+    assert [T.information_run(g)["exact_failure"] for g in (0.1, 0.2, 0.3)] == [59, 29, 19]
+    assert all(T.information_run(g)["exact_smallest"] == 0 for g in (0.1, 0.2, 0.3))
+
+
+def test_teaching_step_is_the_package_step():
+    """The primer's 15-line numpy EHF step against ehf.filters on the pendulum (curved f, h)."""
+    pend = Pendulum()
+    rng = np.random.default_rng(3)
+    Q, R, S = np.diag([1e-4, 4e-4]), np.array([[0.01]]), np.diag([1.0, 0.5])
+    for gamma in (0.0, 0.5, 3.0):
+        x, P = np.array([0.4, -0.2]), np.array([[0.09, 0.01], [0.01, 0.04]])
+        f = EHF(pend, x, P, Q, R, gamma=gamma, S_bar=S, infeasible="raise", gate=np.inf)
+        for k in range(20):
+            y = np.array([np.sin(0.3 + 0.1 * k) + rng.normal(0, 0.1)])
+            x_next, P_next, x_post, prior_ok = T.ehf_step(
+                x, P, y, pend.f(x), pend.F(x), pend.h(x), pend.H(x), Q, R, gamma, S)
+            f.step(y)
+            np.testing.assert_allclose(x_next, f.x, rtol=1e-10, atol=1e-12)
+            np.testing.assert_allclose(P_next, f.P, rtol=1e-10, atol=1e-14)
+            np.testing.assert_allclose(x_post, f.x_post, rtol=1e-10, atol=1e-12)
+            assert prior_ok == (np.linalg.eigvalsh(np.linalg.inv(P) - gamma * S).min() > 0)
+            x, P = x_next, P_next
+    # where Eq. 15 fails both refuse the step
+    x, P = np.array([0.4, -0.2]), np.array([[0.09, 0.01], [0.01, 0.04]])
+    f = EHF(pend, x, P, Q, R, gamma=200.0, S_bar=S, infeasible="raise", gate=np.inf)
+    with pytest.raises(FilterError):
+        f.step(np.array([0.4]))
+    with pytest.raises(ValueError, match="Eq. 15 fails"):
+        T.ehf_step(x, P, np.array([0.4]), pend.f(x), pend.F(x), pend.h(x), pend.H(x), Q, R,
+                   200.0, S)
+
+
+def test_weakest_direction_before_the_sun_is_roll_bias_with_yaw():
+    """Before the DSS see the sun the least-informed direction is the roll-axis bias moving
+    with yaw, delta psi = delta eps_x / (3600 omega0), and yaw's own P has fallen."""
+    from ehf.cbers2 import OMEGA0
+    record = data.load(data.shipped("default")).iloc[:2801]
+    t = T.weakest_direction(record, Options(), [0, 500, 1500, 2800])
+    assert t.loc[0, "min_eig"] == pytest.approx(4.0)            # 1/P0 = 1/0.5^2
+    for k in (1500, 2800):
+        assert 3.97 < t.loc[k, "min_eig"] < 4.0
+        assert abs(t.loc[k, "eps_x"]) > 0.95 and 0.2 < abs(t.loc[k, "psi"]) < 0.3
+        assert t.loc[k, "psi"] / t.loc[k, "eps_x"] == pytest.approx(1 / (3600 * OMEGA0), rel=0.05)
+    assert t.loc[500, "P_psi"] < 0.1 * t.loc[0, "P_psi"]
 
 
 def test_larger_gamma_recovers_faster_and_lets_more_noise_through():
@@ -105,7 +180,7 @@ def test_the_step_shown_carries_its_equation_numbers():
 
 
 @pytest.mark.parametrize("figure", [
-    lambda: T.plot_scalar_game(1.5), lambda: T.plot_scalar_game(2.5),
+    lambda: T.plot_scalar_game(1.5), lambda: T.plot_scalar_game(2.5), lambda: T.plot_scalar_game(0.5),
     lambda: T.plot_information(0.1), lambda: T.plot_gaussian_through(),
     lambda: T.plot_step_response([0.0, 0.9], N=120, k_step=40)])
 def test_figures_have_labelled_axes_and_a_footer(figure):
