@@ -32,8 +32,8 @@ disturbances (:func:`adversarial_disturbances`). What it finds for the filter of
   ||e_0||^2_{P0^-1}``, whose supremum ``lambda_max(P0 S_bar)`` exceeds ``1/gamma`` exactly
   when ``P0^-1 - gamma S_bar`` is not positive definite, whatever the measurements add to
   Eq. 15. The same happens at later steps: ``tests/test_guarantee.py`` has a 2-state model
-  where, at ``gamma = 0.23``, Eq. 15 holds at all 25 steps, the a-priori condition fails from
-  step 5 on, and the worst case is ``J = 58.57 = 13.5 / gamma``. Where the a-priori
+  where, at ``gamma = 0.23``, Eq. 15 holds at all 25 steps, the a-priori condition fails at
+  steps 5-9 (and holds again from step 10), and the worst case is ``J = 58.57 = 13.5 / gamma``. Where the a-priori
   condition holds at every step, every worst case found is below ``1 / gamma`` (on that
   model at ``gamma = 0.2``: ``J_max = 4.859 < 5``; the Kalman filter's is 7.341). (The package's default Eq. 15 policy,
   ``"guard"``, runs gamma only where the a-priori condition holds with a margin.)

@@ -210,7 +210,8 @@ def test_semidefinite_Q_and_missing_measurements():
 
 def test_finding_eq15_at_every_step_is_not_enough():
     """gamma = 0.23: Eq. 15 holds at all 25 steps (the filter runs under "raise"), the
-    a-priori condition P_k^-1 - gamma S > 0 fails from step 5 on, and the worst case is
+    a-priori condition P_k^-1 - gamma S > 0 fails at steps 5-9 (it holds again from step 10:
+    failing at one step is enough), and the worst case is
     J = 58.57 = 13.5 / gamma, realised by a run."""
     g_prior, g_eq15 = gamma_limits(F, H, Q, R, P0, N)
     assert g_prior < GAMMA_GAP < g_eq15
