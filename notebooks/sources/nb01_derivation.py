@@ -25,9 +25,12 @@ The SOEHF is the EKF with three changes (Eqs. 10–15; notebook 0 builds each on
    $I + H_k^TR^{-1}H_kP_k$. In information form each step is the Kalman update minus $\gamma\bar S$:
    $(P_kM_k^{-1})^{-1} = P_k^{-1} + H_k^TR^{-1}H_k - \gamma\bar S$. This inflates $P$ in the directions $\bar S$ weights, by more the
    larger $\gamma$ is, and Eq. 15 is the condition that the result is still positive definite: a $\gamma$ that makes it indefinite has
-   no filter.
+   no filter. The promise of Eq. 6 needs more: the a-priori condition $P_k^{-1} - \gamma\bar S > 0$ at every step, and a linear model
+   (notebook 0, sections 2 and 3).
 2. **Second-order corrections.** The predicted state and the residual (11) get the terms $\tfrac12\mathrm{tr}[\partial^2(\cdot)/\partial x^2\,\bar P]$.
-3. **A quadratic-error matrix.** $\bar P$ (14) is a fading average of $P\lambda\lambda^TP$, driven by the multiplier $\lambda$ (13).
+3. **A quadratic-error matrix.** $\bar P$ (14) is a fading average of $P\lambda\lambda^TP$, driven by the multiplier $\lambda$ (13). In the
+   game, $x - \hat x = P\lambda$ is the adversary's worst-case error, so $P\lambda\lambda^TP$ is its quadratic error: $\bar P$ plays the part
+   that the covariance plays in a Gaussian second-order filter (notebook 0, section 3, derives both).
 
 With $\gamma = 0$ and $\bar P \equiv 0$ it *is* the EKF, which `tests/test_filters.py` proves to 1e-10. γ has the inverse square of the
 state's units (Eq. 15 subtracts $\gamma\bar S$ from $P^{-1}$), so with the state in deg and deg/h the paper's γ = 1/3 is in 1/deg² and
@@ -60,7 +63,7 @@ plt.show()
     md(r"""
 **What to notice:** both DSS boresights lie in the $x_o$–$z_o$ plane and point away from nadir, so a DSS sees the sun only in the part
 of the orbit where the sun is above the satellite's horizon, forward of it. On the shipped record that is from about 24 to 60 minutes
-(notebook 0, section 7, reads the windows from the data). The IRES look at the Earth and measure all the time.
+(notebook 0, section 8, reads the windows from the data). The IRES look at the Earth and measure all the time.
 """),
     md(r"""
 ## Eq. 16: the kinematics, printed and derived
@@ -193,8 +196,9 @@ few tenths of a degree of pitch it is larger than the DSS noise (the grey band),
 
 Eq. 13 updates the Lagrange multiplier $\lambda_k$ with a matrix $G_k$ that the paper never defines.
 Our reading is that Eq. 13 is the Tikhonov-regularised (weight $\xi$) solution of the costate recursion
-$F_k^T\lambda_{k+1} = G_k\lambda_k - H_k^T R^{-1}\tilde y_k$. The game's stationarity condition
-$x - \hat x \approx P\lambda$ then gives $G_k = M_k$. That condition is also why Eq. 14 builds $\bar P$ from $P\lambda\lambda^TP$.
+$F_k^T\lambda_{k+1} = G_k\lambda_k - H_k^T R^{-1}\tilde y_k$. The game's stationarity conditions with
+$x - \hat x = P\lambda$ give exactly $M_k\lambda_k = F_k^T\lambda_{k+1} + H_k^TR^{-1}\tilde y_k$, so $G_k = M_k$ (notebook 0, section 3,
+derives it step by step). That condition is also why Eq. 14 builds $\bar P$ from $P\lambda\lambda^TP$.
 The filters use `G="M"` by default, and `G="I"` is the alternative (`Options(G="I")`, or `--G I` on the command line; the explorer of
 notebook 3 has no control for it). `tests/test_filters.py` checks that the choice changes the estimate. On the shipped record, at a γ
 where Eq. 15 holds throughout, the change is small:
@@ -210,7 +214,7 @@ print("largest difference G = M vs G = I along the run:",
 """),
     md(r"""
 **What to notice:** G only enters through the multiplier λ, which only shapes $\bar P$, which only enters through the second-order
-terms; notebook 0 (section 8) shows how small those are on these data, so the choice of G is nearly invisible in the estimates.
+terms; notebook 0 (section 9) shows how small those are on these data, so the choice of G is nearly invisible in the estimates.
 
 ## What the package runs
 

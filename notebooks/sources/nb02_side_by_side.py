@@ -25,8 +25,9 @@ print(PAPER)
 """),
     md(r"""
 Two events recur in every figure below. The digital sun sensors see the sun only in part of the orbit: on this record DSS1 from about
-24 to 59 minutes and DSS2 from about 26 to 60 minutes (notebook 0, section 7, reads the windows from the data). Outside them only the
-Earth sensors measure, and they see roll and pitch but not yaw, so yaw and the gyro biases are observed only through the kinematics.
+24 to 59 minutes and DSS2 from about 26 to 60 minutes (notebook 0, section 8, reads the windows from the data). Outside them only the
+Earth sensors measure. They see roll and pitch, and yaw and the gyro biases only through the kinematics: the one combination they
+cannot tell apart, a yaw error with a matching roll-axis bias error, is what Eq. 15 drains (notebook 3, section 2).
 """),
     md("## The analogues of the paper's Figures 2–4: estimates per axis"),
     code("""
@@ -119,13 +120,25 @@ robust(metrics)
   The steps that do run γ are enough to make the H∞ estimates far worse than the EKF's. They are not "similar to the reference".
   (The previous default, `infeasible="bound"`, ran failing steps with half the largest feasible γ; a step without measurements then doubles P in the bias
   directions, and a 20 s sensor outage was enough to kill the filter. The README compares the policies over 60 records.)
-- **P misleads.** The paper's Figure 6 reading, "the bias covariance of the H∞ filters goes to small values quickly", has no counterpart here: their bias P stays
-  hundreds of times the EKF's. The table below is mean squared error / mean P over the scored half, per state. For a consistent filter it would be about 1.
+- **A small P is not the evidence the paper took it for.** The paper's Figure 6 reading, "the bias covariance of the H∞ filters goes to small values
+  quickly", has no counterpart here: their bias P is larger than the EKF's in every bias (the factors are printed below). The table is mean squared
+  error / mean P over the scored half, per state; for a consistent filter it would be about 1.
 """),
     code(CHAOTIC + """
 from ehf.cbers2 import STATE
+mean_P = metrics.pivot(index="filter", columns="state", values="mean_P")
+for f in ("ehf", "soehf"):
+    print(f"{f.upper()} mean bias P / the EKF's:", ", ".join(
+        f"{b} {mean_P.loc[f, b] / mean_P.loc['ekf', b]:.3g}" for b in ("eps_x", "eps_y", "eps_z")))
 metrics.pivot(index="filter", columns="state", values="mse_over_P").reindex(
     index=["ekf", "ehf", "soehf"], columns=list(STATE)).map(lambda v: float(f"{v:.3g}"))
+"""),
+    md(r"""
+**How to read this table.** The H∞ rows are near 0.7 in every state, nearer 1 than the EKF's bias entries. That does not make their P the
+better description. Their errors and their P are both inflated, by similar factors (the P factors above; the RMSE table above for the
+errors), and a ratio near 1 says only that the two grew together. The EKF's bias entries, from 0.27 to 2.4, are one record's luck: a gyro
+bias error drifts slowly, so one orbit holds few independent samples of it, and over 30 records (notebook 4, section 4) the EKF's
+median ratios are near 1. What one record can show is the size of P, and the H∞ filters' is not small.
 """),
     md(r"""
 ## Where γ = 1/3 does work: errors in rad and rad/s
@@ -176,7 +189,7 @@ the table's second cell has no guard decisions at all. They change little becaus
 - **ξ** divides the multiplier at each step (with $F \approx I$, Eq. 13 is about $\lambda_{k+1} \approx (G\lambda_k -
   H^TR^{-1}\tilde y_k)/(1 + \xi)$), so λ and $\bar P \propto P\lambda\lambda^TP$ shrink as ξ grows. Only a small ξ (the table's 0.1)
   lets λ build up enough for the trace terms to move the estimates visibly.
-- With the paper's ξ = 1.3 or larger, the trace terms are far below the sensor noise (notebook 0, section 8, sizes them along this
+- With the paper's ξ = 1.3 or larger, the trace terms are far below the sensor noise (notebook 0, section 9, sizes them along this
   record), and the SOEHF is the EHF to within those differences.
 """),
     md(r"""
@@ -221,7 +234,7 @@ pd.DataFrame(rows).T.map(lambda v: float(f"{v:.4g}"))
     md(r"""
 - **Printed Eq. 16:** it multiplies the x and z gyro-bias errors several-fold (the table above). Its $-\omega_0\sin\psi$ is the
   wrong roll–yaw coupling, and the filter absorbs the mismatch into the biases and the yaw.
-- **Printed Eq. 17:** it degrades them too, because the pitch is never exactly zero. Notebook 1 shows that each degree of pitch
-  moves the printed DSS angles by about as much.
+- **Printed Eq. 17:** it degrades them too, because the pitch is never exactly zero. Notebook 1 prints how far one degree of pitch
+  moves the printed DSS angles from the corrected ones: 0.13° for DSS1 and 0.21° for DSS2, several times the DSS noise of 0.05°.
 """),
 ]

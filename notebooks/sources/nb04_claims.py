@@ -47,13 +47,19 @@ for f in ("ehf", "soehf"):
           f"its mean bias RMSE was {worse} 3 times the EKF's in every run.")
 """),
     md(r"""
-The H∞ filters with the paper's γ do not converge on these data. With the default Eq. 15 policy every run goes to the end (none is
-counted in `diverged`), but the filters run their own γ at a small share of the steps and EKF steps elsewhere, and the steps that do run γ
-leave the biases far from the truth (the table above).
+The runs labelled EHF and SOEHF at the paper's γ are not H∞ filters on these data. With the default Eq. 15 policy every run goes to the
+end (none is counted in `diverged`), but the guard runs γ at fewer than a quarter of the steps (printed above) and EKF steps elsewhere: they
+are runs of mostly EKF steps, with γ steps in between, and the γ steps leave the biases far from the truth (the table above). No theorem
+covers such a mixed run: the promise of Eq. 6 needs the a-priori condition at every step and no EKF steps (notebook 0, section 3).
 
 ## 2. The γ sweep up to the Eq. 15 limit (S̄ = I)
 
-A γ at which Eq. 15 holds at every step of every run is an honest H∞ filter. The sweep finds the largest such γ.
+The sweep finds the largest γ at which Eq. 15 holds at every step of every run and the guard runs γ at every step
+(`ehf.montecarlo.largest_feasible_gamma`): the filters as the paper wrote them, with no EKF step. Since the guard runs γ only where the
+a-priori condition $P_k^{-1} - \gamma\bar S > 0$ holds with a 10 % margin, that condition, which the promise of Eq. 6 needs (notebook 0,
+sections 2 and 3), then holds at every step as well. What still separates these runs from the theorem: it is a theorem about linear
+models and the predicted estimate, and these filters are nonlinear and report the filtered one. So the comparisons below test the
+paper's filters where they run as specified and meet the theorem's condition step by step, not a proven bound.
 """),
     code(CHAOTIC.replace("at the paper's gamma", "above the Eq. 15 limit") + """
 gammas = [1e-5, 1e-4, 3e-4, 1e-3, 2e-3, 5e-3, 1e-2]
@@ -70,6 +76,9 @@ print("Eq. 15 held at every step of every run at γ =", ", ".join(f"{g:g}" for g
       "and failed somewhere at γ =", ", ".join(f"{g:g}" for g in soehf.index[~held]) + ".")
 gamma_star = mcm.largest_feasible_gamma(sweep)
 print(f"The largest swept γ with Eq. 15 held at every step of every run is {gamma_star:g}.")
+every = soehf.loc[gamma_star, "nominal_share"] == 1
+print(f"There the guard ran γ at every step of every run: {bool(every)}" + (
+      "; so the a-priori condition held, with its 10 % margin, at every step." if every else "."))
 """),
     code("""
 ekf_sweep = mcm.summary(mcm.monte_carlo(8, filters=("ekf",), base_seed=2000, scheduler=SCHEDULER))   # the sweep's records
@@ -81,8 +90,8 @@ plt.show()
 blue): a feasible γ of this size changes almost nothing. Above it, Eq. 15 stops holding at some steps (right panel), the guard
 takes EKF steps there, and the errors jump about from one γ to the next: they depend on which steps ran γ, not smoothly on γ. (These points are threshold
 decisions: on another machine the peaks can move.) Where Eq. 15 fails at about one step in six, some bias errors can dip a little
-below the EKF's on these eight records; such a filter is no longer an H∞ filter in the paper's sense, and the 30-record comparisons
-below are made at the largest γ that is one.
+below the EKF's on these eight records; those runs mix γ steps with the guard's EKF steps, and the 30-record comparisons below are
+made at the largest swept γ that needs no EKF step.
 
 ## 3. EKF vs SOEHF at that γ: gyro-bias precision
 
@@ -107,7 +116,7 @@ print(T.ratio_sentences(soehf_vs_ehf, "SOEHF", "EHF"))
 """),
     md(r"""
 The second-order terms change the first-order filter's bias errors by parts per million: too little to matter either way, even
-where the sign is consistent across the runs. Notebook 0 (section 8) shows why: on these data the trace terms of Eq. 11 are far below
+where the sign is consistent across the runs. Notebook 0 (section 9) shows why: on these data the trace terms of Eq. 11 are far below
 the sensor noise.
 """),
     md(r"""
@@ -159,10 +168,12 @@ what "no more precise than the EKF" looks like.
 
 The claim "the second-order EHF gives more precise gyro-bias estimates than the EKF" was tested three ways in these
 experiments:
-- **At the paper's γ = 1/3 (deg, deg/h, S̄ = I):** Eq. 15 fails at most steps, and the H∞ filters are far worse than the EKF even with the
-  guard's EKF steps in between (section 1). The claim fails.
-- **At the largest γ that keeps Eq. 15 at every step:** on the default records (section 3) and the stress records (section 5), the
-  printed verdicts give, for each gyro bias, the median RMSE ratio SOEHF/EKF and its interval.
+- **At the paper's γ = 1/3 (deg, deg/h, S̄ = I):** Eq. 15 fails at most steps. The runs labelled EHF and SOEHF are mostly EKF steps (the
+  guard runs γ at fewer than a quarter of them), and with the γ steps in between they are far worse than the EKF (section 1). They are
+  not H∞ filters in the sense of any theorem, and the claim fails for them.
+- **At the largest γ that keeps Eq. 15 at every step** (the filters as the paper wrote them, with no EKF step; nonlinear, so no
+  theorem bounds their J): on the default records (section 3) and the stress records (section 5), the printed verdicts give, for each
+  gyro bias, the median RMSE ratio SOEHF/EKF and its interval.
   - No bias improves by more than the negligibility band.
   - Where the SOEHF differs significantly from the EKF, it is more often worse than better.
   - The second-order terms change the first-order EHF's estimates by even less.
