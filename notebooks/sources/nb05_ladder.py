@@ -78,6 +78,12 @@ view(attitude)["median"]     # attitude RMSE, deg (RMS over phi, theta, psi)
 fig = L.figure_errors(attitude, title="attitude RMSE", unit="deg")
 plots.add_footer(fig, f"ehf.ladder: {N} records per scenario, {L.DURATION:.0f} s each, scored over the second half")
 """),
+    md(r"""
+**What to notice:** in each scenario the seven rungs sit at the same RMSE (the rows are offset vertically so that each marker shows),
+except the MEKF, which is far to the left in `large_yaw` and `slew` and somewhat to the left on the stress records. The scenarios
+spread over two decades; the rungs within a scenario do not. The H∞ rungs (open markers) sit on the EKF's column everywhere, the
+identity rungs slightly to its right in `slew`.
+"""),
     code("""
 bias = L.error_table(lad, "bias")
 view(bias)["ratio to EKF [95 %]"]
@@ -92,6 +98,11 @@ view(worst)["median"]        # largest attitude error in the scored window, deg 
     code("""
 fig = L.figure_errors(worst, title="largest attitude error", unit="deg")
 plots.add_footer(fig, f"ehf.ladder: {N} records per scenario, {L.DURATION:.0f} s each, scored over the second half")
+"""),
+    md(r"""
+**What to notice:** the largest errors tell the same story as the RMSE. Robustness to a worst case, which is what γ is meant to buy,
+would show here first; it does not: no H∞ rung has a smaller largest error than the EKF by a visible margin in any scenario. Only the
+MEKF's largest errors differ, by orders of magnitude where the attitude is not small.
 """),
     md(r"""
 ## 2. Is each filter's P honest? NEES against its χ² band
@@ -111,6 +122,11 @@ table.reindex(index=runs.index, columns=runs.columns).map(lambda v: f"{v:.3g}")
 fig = L.figure_nees(nees, "all")
 plots.add_footer(fig, f"ehf.ladder: {N} records per scenario; NEES from the diagonal of P")
 """),
+    md(r"""
+**What to notice:** where a rung's marker lies in the grey band its P describes its errors. Every rung is in the band on the default,
+heavy-tailed and bias-ramp records and far to the right of it where the truth leaves the model; the rungs of a scenario lie together,
+except the MEKF in `large_yaw` and `slew`.
+"""),
     code("""
 for line in L.nees_verdict(lad, "attitude") + L.nees_verdict(lad, "bias"):
     print(line)
@@ -119,8 +135,11 @@ for line in L.nees_verdict(lad, "attitude") + L.nees_verdict(lad, "bias"):
 ## 3. The H∞ promise: the energy ratio J against 1/γ
 
 J is Eq. 6's ratio for the predicted estimates: the error energy weighted by S̄, over the energy of the disturbances that the truth
-implies (initial error weighted by P0⁻¹, process by Q⁻¹, measurement by R⁻¹). The H∞ filters promise J < 1/γ while the a-priori
-condition holds. The Kalman filters promise nothing about J, so they are scored with both weightings for comparison.
+implies (initial error weighted by P0⁻¹, process by Q⁻¹, measurement by R⁻¹). For a *linear* model, an H∞ filter promises that its
+*worst-case* J stays below 1/γ while the a-priori condition holds at every step (notebook 0, section 3). Here the a-priori condition
+does hold at every step of every run (the guard ran γ at every step: printed at the top), but the model is nonlinear, so no theorem
+applies, and 30 random records are no worst-case test: a realised J says nothing about the worst one. The Kalman filters promise
+nothing about J; they are scored with both weightings for comparison.
 """),
     code("""
 energy = L.energy_table(lad)
@@ -133,9 +152,21 @@ energy[energy.scenario.isin(["default", "stress", "large_yaw", "slew"])].drop(co
 fig = L.figure_energy(L.energy_table(lad))
 plots.add_footer(fig, f"ehf.ladder: {N} records per scenario, J of the predicted estimates over each whole record")
 """),
+    md(r"""
+**What to notice:** every marker lies orders of magnitude below the dashed line J = 1/γ. The EHF's markers (red) are hidden under the
+SOEHF's (green) because their J agree to the table's three digits: the second-order terms change nothing visible.
+"""),
     code("""
 for line in L.energy_verdict(lad):
     print(line)
+"""),
+    md(r"""
+**How to read these two lines.** The first is the valid point: J·γ is at most about 5e-4, so the bound 1/γ is three orders of
+magnitude above anything these records reach, and it says nothing about them. The second is *not* evidence against the H∞ filters.
+An H∞ filter bounds the worst case of J, not its value on a given record, and on records with near-Gaussian noise the Kalman filter is
+expected to have the lower realised J: notebook 0's first figure shows it on a scalar model, where the H∞ filters' J under Gaussian
+noise is above the Kalman filter's at every γ. A worst-case test would need the worst disturbance, which only a linear model lets us
+compute (`ehf.guarantee`).
 """),
     md("## 4. Cost per step"),
     code(WALL_CLOCK + """
@@ -188,9 +219,11 @@ for line in L.mekf_verdict(lad, margin=0.05):
   - The second-order terms change nothing measurable: the SOEHF and the first-order EHF agree to a hundredth of a percent.
   - Where the MEKF wins (large initial error, slew, the stress record's attitude), no H∞ rung comes near it. They share the EKF's
     small-angle model and its failure.
-- **The H∞ promise holds, and here it says nothing.** Every run's J is below 1/γ, by more than three orders of magnitude. On the
-  same records and with the same weights, the EKF's J is no larger than the H∞ filter's on most runs. A feasible γ is so small that
-  the bound is vacuous, and the H∞ filters do not even achieve a smaller J than the filter that ignores it.
+- **The H∞ bound is vacuous here.** Every run's J is below 1/γ, by more than three orders of magnitude: a γ at which these
+  filters run at every step is so small that the bound says nothing about these records. It is not a theorem either: the a-priori
+  condition held at every step, but the EHF and SOEHF are nonlinear filters, for which no theorem bounds J, and 30 random records
+  are no worst-case test. That the EKF's realised J is often the smaller is what a Kalman filter does on near-Gaussian records, and no
+  evidence either way about the H∞ filters' worst case.
 - **An H∞ filter at a feasible γ is no more than an EKF with another Q.**
   - Where Q is wrong (`arw3x`: gyro noise 3× the assumed), the H∞ filters are the EKF, and a larger Q beats them on both attitude
     and bias RMSE.
