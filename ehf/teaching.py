@@ -194,6 +194,19 @@ def plot_scalar_game(gamma, p=1.0, r=1.0, s=1.0, y=1.0):
     return fig
 
 
+def check_answer(name, yours, truth, rel=1e-3):
+    """A sentence for an exercise's check cell: ``yours`` against the package's ``truth``.
+
+    ``None`` (no answer yet) gives the package's value; otherwise right or wrong, within
+    ``rel`` (relative).
+    """
+    if yours is None:
+        return f"{name}: no answer yet; the package gives {truth:.4g}"
+    ok = np.isclose(float(yours), float(truth), rtol=rel, atol=0.0)
+    return (f"{name}: your {float(yours):.4g} is right" if ok else
+            f"{name}: your {float(yours):.4g} is not right; the package gives {truth:.4g}")
+
+
 # ----------------------------------------------------------------------------- the teaching step
 
 def ehf_step(x, P, y, fx, F, hx, H, Q, R, gamma, S_bar):
@@ -217,7 +230,7 @@ def ehf_step(x, P, y, fx, F, hx, H, Q, R, gamma, S_bar):
     E = np.linalg.inv(P) - gamma * S_bar + H.T @ R_inv @ H           # the matrix of Eq. 15
     if np.linalg.eigvalsh(E).min() <= 0:
         raise ValueError("Eq. 15 fails: the adversary's payoff has no maximum at this gamma")
-    M = np.eye(n) - gamma * S_bar @ P + H.T @ R_inv @ H @ P           # M_k = P_k E_k
+    M = np.eye(n) - gamma * S_bar @ P + H.T @ R_inv @ H @ P           # M_k = E_k P_k
     K = P @ np.linalg.inv(M) @ H.T @ R_inv                            # (10)
     x_next = fx + F @ K @ (y - hx)                                    # (11)
     P_next = F @ P @ np.linalg.inv(M) @ F.T + Q                       # (12)
@@ -438,8 +451,13 @@ def shade_windows(ax, windows, colors=("#fdd49e", "#c6dbef")):
     labelled = set()
     for name, a, b in windows:
         i = names.index(name)
-        ax.axvspan(a, b, color=colors[i % len(colors)], alpha=0.55, lw=0, zorder=0,
-                   label=None if name in labelled else f"{name.upper()} sees the sun")
+        label = None if name in labelled else f"{name.upper()} sees the sun"
+        if i % 2 == 0:      # filled, and the next sensor hatched, so that an overlap shows both
+            ax.axvspan(a, b, facecolor=colors[i % len(colors)], alpha=0.6, lw=0, zorder=0,
+                       label=label)
+        else:
+            ax.axvspan(a, b, facecolor="none", edgecolor="#6baed6", hatch="///", lw=0,
+                       zorder=0, label=label)
         labelled.add(name)
 
 
