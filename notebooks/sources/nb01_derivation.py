@@ -103,7 +103,10 @@ workbook therefore uses the **derived** form by default (`kinematics="derived"`)
 as an option.
 
 This matters. $\omega_0 \sin\psi$ is the roll–yaw coupling that makes yaw observable when the sun is not in
-view. Notebook 2 shows what the wrong sign does to the bias estimates. `tests/test_data.py` shows that
+view: the Earth sensors see yaw through the roll rate. They cannot tell a yaw error from a roll-axis bias error
+$\delta\varepsilon_x = 3600\,\omega_0\,\delta\psi$ (deg/h), which leaves the roll rate unchanged; that combination is what
+Eq. 15 drains before the sun is seen (notebook 0, section 8, and notebook 3, section 2, show its eigenvector).
+Notebook 2 shows what the wrong sign does to the bias estimates. `tests/test_data.py` shows that
 the simulator's exact truth satisfies the derived form to second order and
 violates the printed one at first order.
 """),

@@ -81,12 +81,15 @@ rmse_table(explorer.metrics).map(lambda v: float(f"{v:.4g}"))
 The atlas draws, for each H∞ filter, the largest γ each step would allow given that run's P (log axis),
 the slider's γ (black) and each filter's whole-record limit (dashed). The shaded spans are the minutes in
 which a sun sensor sees the sun (DSS1 from about 24 to 59 min, DSS2 from about 26 to 60 min). Before and
-after them only the Earth sensors measure, and they measure roll and pitch, not yaw.
+after them only the Earth sensors measure, and they measure roll and pitch.
 
-Eq. 12 in information form: each step adds HᵀR⁻¹H and removes γS̄. In a direction that nothing measures
-(yaw, and the yaw-axis bias, before the sun sensors see the sun) nothing is added, so the information
-there, which is the per-step limit, falls by about γ every step. Eq. 15 fails when it is used up. That
-predicts the whole-record limit: the information the filter starts with in those directions, 1/P₀ =
+They do see yaw, indirectly: the roll rate contains ω₀ sin ψ, the orbit rate turned by yaw. What they cannot
+see is one *combination*: a yaw error δψ together with a roll-axis gyro-bias error δεx = 3600 ω₀ δψ (deg/h)
+leaves the roll rate unchanged. Eq. 12 in information form: each step adds HᵀR⁻¹H and removes γS̄. In that
+direction almost nothing is added, so the information there, which is the per-step limit, falls by about γ
+every step, and Eq. 15 fails when it is used up. The next cell finds the direction along the EKF run: the
+eigenvector of the smallest eigenvalue of P⁻¹ + HᵀR⁻¹H (notebook 0, section 8, shows the same). It then
+predicts the whole-record limit: the information the filter starts with in that direction, 1/P₀ =
 1/0.5² = 4, spread over the steps before the sun first shows.
 """),
     code("""
@@ -95,7 +98,16 @@ from ehf import data, pipeline
 from ehf.explorer import sun_windows
 from ehf.options import Options
 
+from ehf import teaching as T
+from ehf.cbers2 import OMEGA0
 record = explorer.records["default"]
+weak = T.weakest_direction(record, Options(), [0, 500, 1500, 2800])
+print("(at step 0 the four unmeasured directions share the eigenvalue 1/P₀ = 4: that eigenvector is arbitrary)")
+for k, row in weak.iterrows():
+    print(f"step {k:4d} ({row.minutes:4.1f} min): smallest eigenvalue {row.min_eig:.3f}, eigenvector ψ {row.psi:+.2f}, "
+          f"εx {row.eps_x:+.2f}, εz {row.eps_z:+.2f} (others below {weak.loc[k, ['phi', 'theta', 'eps_y']].abs().max():.1g}); "
+          f"yaw's own P {row.P_psi:.3g} deg²")
+print(f"δψ = δεx / (3600 ω₀) gives the direction ψ {1 / np.hypot(1, 3600 * OMEGA0):.2f}, εx {3600 * OMEGA0 / np.hypot(1, 3600 * OMEGA0):.2f}")
 minutes = (record["t"] - record["t"].iloc[0]).to_numpy() / 60
 first_sun = min(a for spans in sun_windows(record).values() for a, _ in spans)
 steps = int(np.searchsorted(minutes, first_sun))          # steps before a sun sensor sees the sun
@@ -110,9 +122,13 @@ print(f"predicted whole-record limit {limit_at_start:.3g} / {steps} = {predicted
       f"bisection over whole runs: {limit:.4g} (ratio {predicted / limit:.2f})")
 """),
     md("""
-**What to notice.** The prediction from one number (the starting information) and one count (the steps
-before the sun is seen) agrees with the bisection over whole runs. The paper's γ = 1/3 would use up the
-starting yaw information in a dozen steps. After the sun sensors have seen the sun the information is in
+**What to notice.** The direction that drains is mostly the roll-axis bias, with yaw at a quarter of its
+weight, as δψ = δεx / (3600 ω₀) predicts (at step 500 the yaw-axis bias εz is still mixed in; by step 1500 it
+has mostly left); yaw's own P has fallen tenfold within four minutes. That direction
+starts with 1/P₀ = 4, like every other (P₀ = 0.5² in every state), and keeps nearly all of it until the sun is
+seen, so the prediction from one number (the starting information) and one count (the steps before the sun
+is seen) agrees with the bisection over whole runs. The paper's γ = 1/3 would use up that starting
+information in a dozen steps. After the sun sensors have seen the sun the information is in
 the hundreds, and no γ near the limit uses it up before the record ends. A longer eclipse of the sun sensors
 would lower the limit in proportion; a record that starts with the sun in view would raise it.
 
