@@ -207,6 +207,31 @@ def check_answer(name, yours, truth, rel=1e-3):
             f"{name}: your {float(yours):.4g} is not right; the package gives {truth:.4g}")
 
 
+def check_scalar_step(P1, K, cases=20, seed=21):
+    """The primer's derivation exercise: test formulas ``P1(p, r, q, gamma, s)`` and
+    ``K(p, r, gamma, s)`` for the scalar Eqs. 12 and 10 (``F = H = 1``) against
+    :func:`ehf_step` on random values where Eq. 15 holds; a sentence saying how many match.
+    Formulas that return ``None`` are not tested yet.
+    """
+    rng = np.random.default_rng(seed)
+    one, tested, right = np.eye(1), 0, 0
+    for _ in range(cases):
+        p, r, q, s = rng.uniform(0.1, 3.0, 4)
+        gamma = rng.uniform(0, 0.9) * (1 / p + 1 / r) / s          # Eq. 15 holds
+        x_next, P_next, _, _ = ehf_step(np.zeros(1), p * one, np.ones(1), np.zeros(1), one,
+                                        np.zeros(1), one, q * one, r * one, gamma, s * one)
+        mine = (P1(p, r, q, gamma, s), K(p, r, gamma, s))
+        if mine[0] is None or mine[1] is None:
+            continue
+        tested += 1
+        # x_next = K y with xhat_0 = 0 and y = 1
+        right += bool(np.isclose(mine[0], P_next[0, 0], rtol=1e-9)
+                      and np.isclose(mine[1], x_next[0], rtol=1e-9))
+    if tested == 0:
+        return "no formulas yet: fill in my_P1 and my_K"
+    return f"your formulas match T.ehf_step in {right} of {tested} cases"
+
+
 # ----------------------------------------------------------------------------- the teaching step
 
 def ehf_step(x, P, y, fx, F, hx, H, Q, R, gamma, S_bar):

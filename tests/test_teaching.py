@@ -197,3 +197,16 @@ def test_slider_view_has_only_the_sliders_given():
     sliders = [c for c in view.children if isinstance(c, w.FloatSlider)]
     assert [s.description for s in sliders] == ["gamma"]
     matplotlib.pyplot.close("all")
+
+
+def test_exercise_checks_say_right_and_wrong():
+    """The primer's check cells must be able to fail: a wrong answer is called wrong."""
+    assert "no answer yet" in T.check_answer("x", None, 5.0)
+    assert "is right" in T.check_answer("x", 5.0, 5.0)
+    assert "is not right" in T.check_answer("x", 4.0, 5.0)
+    right_P1 = lambda p, r, q, gamma, s: 1 / (1 / p + 1 / r - gamma * s) + q
+    right_K = lambda p, r, gamma, s: (1 / r) / (1 / p + 1 / r - gamma * s)
+    kalman_K = lambda p, r, gamma, s: p / (p + r)
+    assert T.check_scalar_step(right_P1, right_K) == "your formulas match T.ehf_step in 20 of 20 cases"
+    assert T.check_scalar_step(right_P1, kalman_K).startswith("your formulas match T.ehf_step in 0 of")
+    assert "no formulas yet" in T.check_scalar_step(lambda *a: None, lambda *a: None)

@@ -669,19 +669,7 @@ def my_K(p, r, gamma, s):
     return None           # your formula for K
 """),
     code("""
-rng = np.random.default_rng(21)
-one, tested, right = np.eye(1), 0, 0
-for _ in range(20):
-    p, r, q, s = rng.uniform(0.1, 3.0, 4)
-    gamma = rng.uniform(0, 0.9) * (1 / p + 1 / r) / s           # Eq. 15 holds
-    x_next, P_next, _, _ = T.ehf_step(np.zeros(1), p * one, np.ones(1), np.zeros(1), one, np.zeros(1), one,
-                                      q * one, r * one, gamma, s * one)
-    mine = (my_P1(p, r, q, gamma, s), my_K(p, r, gamma, s))
-    if None in mine:
-        continue
-    tested += 1
-    right += bool(np.isclose(mine[0], P_next[0, 0], rtol=1e-9) and np.isclose(mine[1], x_next[0], rtol=1e-9))
-print("no formulas yet: fill in my_P1 and my_K" if tested == 0 else f"your formulas match T.ehf_step in {right} of {tested} cases")
+print(T.check_scalar_step(my_P1, my_K))
 """),
     md(r"""
 <details><summary>Answer</summary>
