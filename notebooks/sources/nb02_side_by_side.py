@@ -64,7 +64,12 @@ plt.show()
 """),
     md(r"""
 **What to notice:** the EKF's errors stay inside its ±3√P band. The H∞ filters' bias errors leave the EKF's scale (the notes in the
-panels say by how much): at the paper's γ they are broken filters, not robust ones.
+panels say by how much): at the paper's γ, runs of mostly EKF steps with γ steps in between, they are broken filters, not robust ones.
+
+**How to read the bands and notes.** The three ±3√P fills are translucent and lie on top of each other, so where they overlap they blend
+into grey rather than the legend's colours: grey means "all three bands", a beige or green rim means an H∞ band wider than the EKF's. A
+note that names the EKF ("EKF off scale") comes from its own first minutes, the initial transient that the y-range leaves out on purpose;
+it is not a divergence.
 
 ### The same figure at a working γ
 
@@ -80,8 +85,8 @@ print("at γ = 0.001, Eq. 15 held at every step:",
       " and ".join(f"{f.upper()} {'yes' if held.loc[f, 'feasible_share'] == 1 else 'no'}" for f in ("ehf", "soehf")))
 """),
     md(r"""
-**What to notice:** at a γ that Eq. 15 allows, the three filters' errors lie on top of each other, inside the bands, and the
-H∞ filters are practically the EKF. That is the whole range of γ on these data: broken above the limit, indistinguishable from
+**What to notice:** at a γ that Eq. 15 allows, the three filters' errors lie on top of each other, inside the bands (the three fills
+coincide, hence one grey band), and the H∞ filters are practically the EKF. That is the whole range of γ on these data: broken above the limit, indistinguishable from
 the EKF below it.
 """),
     md("RMSE against truth over the second half of the record (deg, deg/h), and the share of steps at which Eq. 15 held:"),
