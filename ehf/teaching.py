@@ -318,6 +318,22 @@ def information_run(gamma, p0=1.0, r=4.0, s=1.0, N=100, outage=(20, 60)):
                 exact_failure=exact_failure, exact_smallest=smallest)
 
 
+def outage_stop(gamma, q=0.0, p0=1.0, r=4.0, s=1.0, N=100, outage=(20, 60)):
+    """The step at which the package's EHF stops (Eq. 15 fails) on :func:`information_run`'s
+    record when the constant becomes a random walk with process weight ``q`` (None: it ran
+    to the end). With ``q = 0`` it is ``information_run(...)["observed_failure"]``."""
+    measured = np.ones(N, dtype=bool)
+    measured[outage[0]:outage[1]] = False
+    f = EHF(Linear(np.eye(1), np.eye(1)), [0.0], [[p0]], [[q]], [[r]], gamma=gamma,
+            S_bar=[[s]], infeasible="raise", gate=np.inf)
+    for k in range(N):
+        try:
+            f.step(np.array([1.0 if measured[k] else np.nan]))
+        except FilterError as exc:
+            return exc.step
+    return None
+
+
 def plot_information(gamma, p0=1.0, r=4.0, s=1.0, N=100, outage=(20, 60)):
     """Information ``P_k^-1`` along :func:`information_run`, predicted and observed."""
     run = information_run(gamma, p0, r, s, N, outage)

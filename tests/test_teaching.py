@@ -210,3 +210,11 @@ def test_exercise_checks_say_right_and_wrong():
     assert T.check_scalar_step(right_P1, right_K) == "your formulas match T.ehf_step in 20 of 20 cases"
     assert T.check_scalar_step(right_P1, kalman_K).startswith("your formulas match T.ehf_step in 0 of")
     assert "no formulas yet" in T.check_scalar_step(lambda *a: None, lambda *a: None)
+
+
+def test_process_noise_brings_the_failure_earlier():
+    """The primer's model-change exercise: Q > 0 removes information on top of gamma."""
+    assert T.outage_stop(0.13) == T.information_run(0.13)["observed_failure"] == 46
+    steps = [T.outage_stop(0.13, q) for q in (0.0, 0.001, 0.01, 0.1)]
+    assert all(a > b for a, b in zip(steps, steps[1:]))
+    assert T.outage_stop(0.05) is None

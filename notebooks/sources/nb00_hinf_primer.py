@@ -657,7 +657,26 @@ $K = 4/(1 + 4 - 1.5) = 1.143$, so $\hat x_1 = 1.143$. The promise is broken: $1/
 value is $+3.5$.
 </details>
 
-8. **Derive.** From steps 1–4 of section 3, derive the scalar Eqs. 10–12 for $F = H = 1$: show that
+8. **Change the model.** Make section 4's constant a slow random walk, $x_{k+1} = x_k + w_k$ with $q = 0.01$. At γ = 0.13 the
+   constant's filter stops at step 46. Will the random walk's stop earlier or later? Predict, then run (`T.outage_stop(gamma, q)`
+   runs the package's EHF on the same record).
+"""),
+    code("""
+my_stop = None            # your prediction: the step at which the filter stops with q = 0.01
+"""),
+    code("""
+print(T.check_answer("stop with q = 0.01", my_stop, T.outage_stop(0.13, q=0.01)))
+print("the stop against q:", {q: T.outage_stop(0.13, q=q) for q in (0.0, 0.001, 0.01, 0.1)})
+"""),
+    md(r"""
+<details><summary>Answer</summary>
+
+Earlier. In information form a step is $P_{k+1}^{-1} = \big((P_k^{-1} + h^2/r - \gamma s)^{-1} + q\big)^{-1}$, which is less than
+$P_k^{-1} + h^2/r - \gamma s$: process noise removes information on top of γ, so the information banked before the outage runs out
+sooner. The package stops at step 37.
+</details>
+
+9. **Derive.** From steps 1–4 of section 3, derive the scalar Eqs. 10–12 for $F = H = 1$: show that
    $P_1 = \dfrac{1}{1/p + 1/r - \gamma s} + q$ and $K = \dfrac{1/r}{1/p + 1/r - \gamma s}$, and that at γ = 0 K is the Kalman gain
    $p/(p + r)$. Then let the check cell test your formulas against `T.ehf_step` on random values.
 """),
