@@ -106,11 +106,12 @@ energy.map(lambda v: float(f"{v:.4g}") if isinstance(v, float) else v)
     code("""
 kalman = float(energy.loc[energy.gamma == 0, "worst"].iloc[0])
 hinf = energy[energy.gamma > 0]
-print(f"every H∞ filter plotted meets the a-priori condition at every step: {bool(hinf.prior_ok.all())}; "
-      f"its worst case is below 1/γ: {bool((hinf.worst < hinf.bound).all())}")
-print(f"the bound 1/γ falls below the Kalman filter's worst case {kalman:.3g} at γ = {1 / kalman:.3g}; "
-      f"under Gaussian disturbances the Kalman filter's median J₁ is the lowest: "
-      f"{bool(energy.gaussian_median.idxmin() == energy.index[energy.gamma == 0][0])}")
+prior = "meets" if hinf.prior_ok.all() else "does not always meet"
+below = "is below 1/γ" if (hinf.worst < hinf.bound).all() else "is not always below 1/γ"
+print(f"every H∞ filter plotted {prior} the a-priori condition at every step, and its worst case {below}")
+lowest = energy.gaussian_median.idxmin() == energy.index[energy.gamma == 0][0]
+print(f"the bound 1/γ falls below the Kalman filter's worst case {kalman:.3g} at γ = {1 / kalman:.3g}; under Gaussian "
+      f"disturbances the Kalman filter's median J₁ is {'the lowest' if lowest else 'not the lowest'}")
 """),
     md(r"""
 **What to notice:** the worst case of every H∞ filter (red dots) stays under its bound 1/γ (black), and it gets close to the
@@ -240,8 +241,8 @@ one = np.eye(1)
 for gamma in (0.5, 1.5):
     x_next, P_next, x_post, prior_ok = T.ehf_step(np.zeros(1), one, np.ones(1), np.zeros(1), one, np.zeros(1), one,
                                                   0 * one, one, gamma, one)
-    print(f"γ = {gamma}: x̂₁ = {x_next[0]:.4g}, P₁ = {P_next[0, 0]:.4g}; a-priori condition at step 0: {prior_ok}; "
-          f"package's EHF: {game.set_index('gamma').loc[gamma, 'xhat1_package']:.4g}")
+    print(f"γ = {gamma}: x̂₁ = {x_next[0]:.4g}, P₁ = {P_next[0, 0]:.4g}; the a-priori condition at step 0 "
+          f"{'holds' if prior_ok else 'fails'}; package's EHF: {game.set_index('gamma').loc[gamma, 'xhat1_package']:.4g}")
 """),
     md(r"""
 ## 4 · The information form of Eqs. 12 and 15
@@ -648,7 +649,7 @@ x_next, P_next, x_post, prior_ok = T.ehf_step(np.zeros(1), one, np.ones(1), np.z
                                               0 * one, 0.25 * one, 1.5, one)
 print(T.check_answer("x̂₁ at p = 1, r = 0.25, γ = 1.5", my_xhat1, x_next[0]))
 print(f"package's EHF: {T.scalar_game_table([1.5], r=0.25).xhat1_package.iloc[0]:.4g}; "
-      f"a-priori condition at step 0: {prior_ok}, so the promise {'holds' if prior_ok else 'is broken'}")
+      f"the a-priori condition at step 0 {'holds' if prior_ok else 'fails'}, so the promise {'holds' if prior_ok else 'is broken'}")
 """),
     md(r"""
 <details><summary>Answer</summary>

@@ -77,8 +77,8 @@ print("Eq. 15 held at every step of every run at γ =", ", ".join(f"{g:g}" for g
 gamma_star = mcm.largest_feasible_gamma(sweep)
 print(f"The largest swept γ with Eq. 15 held at every step of every run is {gamma_star:g}.")
 every = soehf.loc[gamma_star, "nominal_share"] == 1
-print(f"There the guard ran γ at every step of every run: {bool(every)}" + (
-      "; so the a-priori condition held, with its 10 % margin, at every step." if every else "."))
+print("There the guard ran γ at every step of every run, so the a-priori condition held, with its 10 % margin, at every step."
+      if every else "There the guard did not run γ at every step of every run.")
 """),
     code("""
 ekf_sweep = mcm.summary(mcm.monte_carlo(8, filters=("ekf",), base_seed=2000, scheduler=SCHEDULER))   # the sweep's records
