@@ -1,14 +1,14 @@
-"""Benchmark: the batched kernel (ehf.batch.run_batch) against FilterPy and the per-record path.
+"""Benchmark: the batched kernel (ehf.studies.batch.run_batch) against FilterPy and the per-record path.
 
     pip install -r benchmarks/requirements.txt     # FilterPy, for benchmarking only
     python benchmarks/bench_batch.py               # about a minute
     python benchmarks/bench_batch.py --quick       # well under a minute, no Dask campaign
 
-In one run, on simulated records (``ehf.simulate``), it prints markdown tables of:
+In one run, on simulated records (``ehf.models.cbers2.simulate``), it prints markdown tables of:
 
 1. filter-steps per second per core of FilterPy's ``ExtendedKalmanFilter``
    (``bench_filters.filterpy_ekf``), of the per-record compiled path
-   (``ehf.pipeline.run_arrays(..., engine="numba")``) and of ``run_batch`` on 1 and 2
+   (``ehf.runs.pipeline.run_arrays(..., engine="numba")``) and of ``run_batch`` on 1 and 2
    threads, for the EKF, EHF and SOEHF, with the ratio to FilterPy measured in the same run;
 2. how the batch's cost scales with the number of records, their length and the threads,
    and (not with ``--quick``) a campaign of 48 records on a Dask LocalCluster of 1 and 2 workers
@@ -36,11 +36,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_filters import filterpy_ekf  # noqa: E402
 
-from ehf import batch, cbers2  # noqa: E402
-from ehf.options import Options  # noqa: E402
-from ehf.pipeline import arrays, run_arrays  # noqa: E402
-from ehf.simulate import simulate  # noqa: E402
-from ehf.tuning import default_tuning  # noqa: E402
+from ehf.studies import batch  # noqa: E402
+from ehf.models import cbers2
+from ehf.runs.options import Options  # noqa: E402
+from ehf.runs.pipeline import arrays, run_arrays  # noqa: E402
+from ehf.models.cbers2.simulate import simulate  # noqa: E402
+from ehf.models.cbers2.tuning import default_tuning  # noqa: E402
 
 FILTERS = ("ekf", "ehf", "soehf")
 OPTIONS = Options(gamma=1e-3)   # Eq. 15 holds at every step of these records: no stop, no bound
@@ -177,7 +178,7 @@ def dask_campaigns(seeds, duration):
     benchmarks/bench_campaign.py)."""
     from bench_campaign import measure
     print(f"\n**Dask LocalCluster campaign** ({seeds} records of {duration:.0f} s x EKF, EHF, "
-          "SOEHF, gamma 1e-3, through ehf.campaign; each task runs its filters on the "
+          "SOEHF, gamma 1e-3, through ehf.studies.campaign; each task runs its filters on the "
           "per-record path)\n")
     print("| workers | runs | start s | wall s | sum of kernel s | kernel s / workers | "
           "wall / (kernel / workers) |")

@@ -2,7 +2,7 @@
 
     python benchmarks/bench_campaign.py [--seeds 48] [--duration 6030] [--filters ekf,ehf,soehf]
 
-Runs the same campaign of simulated records (``ehf.campaign``) on a local Dask cluster of
+Runs the same campaign of simulated records (``ehf.studies.campaign``) on a local Dask cluster of
 1 and of 2 workers, and then with twice the records and with records of half the length
 on 2 workers, each into a fresh temporary store; last, a small campaign (a quarter of the
 records) on 2 workers, to show what starting and finishing cost where a campaign is short.
@@ -12,7 +12,7 @@ For each it prints:
   kernel warm-up are reported apart, as ``start``);
 * ``tasks``: the sum of the tasks' times on the workers (simulating a record, running and
   scoring every filter on it);
-* ``kernel``: the sum of the filters' own times (``ehf.pipeline.run_arrays``), as measured
+* ``kernel``: the sum of the filters' own times (``ehf.runs.pipeline.run_arrays``), as measured
   on the workers;
 * ``overhead = wall / (kernel / workers)``: 1 would be no cost at all besides the filters;
   what is above it is simulating the records, scoring them, scheduling and storing
@@ -24,8 +24,8 @@ For each it prints:
   64-core node and a 10-node cluster of such nodes.
 
 Before the campaigns it splits one task's time in this process (no Dask), the median over
-the records of the best of three repeats: simulating the record, ``ehf.pipeline.arrays``,
-the filters (``kernel_s``) and scoring them (the rest of ``ehf.montecarlo.score_record``),
+the records of the best of three repeats: simulating the record, ``ehf.runs.pipeline.arrays``,
+the filters (``kernel_s``) and scoring them (the rest of ``ehf.runs.scoring.score_record``),
 in ms and as a share of the filters' time: what a task adds to its filters.
 """
 
@@ -41,8 +41,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from ehf import campaign as cmp  # noqa: E402
-from ehf.options import Options  # noqa: E402
+from ehf.studies import campaign as cmp  # noqa: E402
+from ehf.runs.options import Options  # noqa: E402
 
 
 def measure(seeds, duration, filters, workers):
@@ -67,9 +67,9 @@ def measure(seeds, duration, filters, workers):
 def task_split(seeds, duration, filters, repeats=3):
     """One task's time in ms, in this process: ``simulate, arrays, filters, scoring``."""
     import numpy as np
-    from ehf import simulate as sim
-    from ehf.montecarlo import score_record
-    from ehf.pipeline import arrays
+    from ehf.models.cbers2 import simulate as sim
+    from ehf.runs.scoring import score_record
+    from ehf.runs.pipeline import arrays
     cmp.warm()
     options = Options(gamma=1e-3)
     best = {}
@@ -145,7 +145,7 @@ def main(argv=None):
     runs_per_core = two["runs"] / (two["wall"] * two["workers"])
     print("\nPROJECTION (not measured): the per-core throughput of the 2-worker run above, "
           "times the cores,\nassuming the overhead ratio stays as measured and the scheduler "
-          "keeps up (each Dask task holds\nabout 0.2 s of filters, ehf.campaign.TASK_STEPS):")
+          "keeps up (each Dask task holds\nabout 0.2 s of filters, ehf.studies.campaign.TASK_STEPS):")
     for label, cores in (("one 64-core node", 64), ("10 nodes of 64 cores", 640)):
         rate = per_core * cores
         campaign = 10_000 * len(filters) * 5        # records x filters x gamma values

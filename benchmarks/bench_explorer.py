@@ -6,7 +6,7 @@
 On the shipped one-orbit record, with the explorer's default choice (EKF, EHF and SOEHF),
 it times, interleaved round by round so that a drifting machine slows all alike:
 
-* the filters' re-run (``ehf.pipeline.compare`` with the three filters, as an update does);
+* the filters' re-run (``ehf.runs.pipeline.compare`` with the three filters, as an update does);
 * drawing and encoding the figure (``Explorer._draw``: six panels and the atlas, PNG);
 * a whole slider update (setting ``explorer.gamma.value``), readout included;
 * FilterPy's ``ExtendedKalmanFilter`` over the same record (``bench_filters.filterpy_ekf``).
@@ -32,9 +32,10 @@ matplotlib.use("Agg")
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_filters import X0, filterpy_ekf, interleaved  # noqa: E402
 
-from ehf import cbers2, pipeline  # noqa: E402
-from ehf.explorer import FILTER_CHOICES, Explorer  # noqa: E402
-from ehf.tuning import default_tuning  # noqa: E402
+from ehf.models import cbers2  # noqa: E402
+from ehf.runs import pipeline
+from ehf.apps.explorer import FILTER_CHOICES, Explorer  # noqa: E402
+from ehf.models.cbers2.tuning import default_tuning  # noqa: E402
 
 
 def main():

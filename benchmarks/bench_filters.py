@@ -21,12 +21,14 @@ import time
 
 import numpy as np
 
-from ehf import cbers2, data, montecarlo
-from ehf.filters import EKF
-from ehf.options import Options
-from ehf.pipeline import arrays, compare, run_arrays
-from ehf.tuning import default_tuning
-from ehf.simulate import simulate
+from ehf import data
+from ehf.models import cbers2
+from ehf.studies import montecarlo
+from ehf.filters.extended import EKF
+from ehf.runs.options import Options
+from ehf.runs.pipeline import arrays, compare, run_arrays
+from ehf.models.cbers2.tuning import default_tuning
+from ehf.models.cbers2.simulate import simulate
 
 X0 = np.array([0.0, 0.0, 0.0, 5.76, 4.64, 2.68])
 

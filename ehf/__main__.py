@@ -1,7 +1,7 @@
-"""``python -m ehf``: see :mod:`ehf.cli`."""
+"""``python -m ehf``: see :mod:`ehf.apps.cli`."""
 
 import sys
 
-from .cli import main
+from ehf.apps.cli import main
 
 sys.exit(main())

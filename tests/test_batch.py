@@ -1,6 +1,6 @@
-"""The batched kernel (ehf.batch) gives the per-record compiled path's numbers, run by run.
+"""The batched kernel (ehf.studies.batch) gives the per-record compiled path's numbers, run by run.
 
-Both run the same model and step (ehf.fast._model, ehf.kernel.step) operation for
+Both run the same model and step (ehf.filters.fast._model, ehf.core.kernel.step) operation for
 operation, and the summary sums the window's steps in the order numpy's mean does, so
 the tables are compared exactly, not to a tolerance.
 """
@@ -12,12 +12,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ehf.cbers2 import STATE
-from ehf.metrics import error_metrics, nominal_share
-from ehf.options import Options
-from ehf.pipeline import arrays, nominal_gamma, run_arrays
-from ehf.recursion import FilterError
-from ehf.simulate import simulate
+from ehf.models.cbers2 import STATE
+from ehf.runs.metrics import error_metrics, nominal_share
+from ehf.runs.options import Options
+from ehf.runs.pipeline import arrays, nominal_gamma, run_arrays
+from ehf.core.recursion import FilterError
+from ehf.models.cbers2.simulate import simulate
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("numba") is None,
                                 reason="numba not installed")
@@ -44,7 +44,7 @@ def configurations(cases, dt=0.5):
 
 
 def expected_row(a, filter, options):
-    """The summary of one run as the per-record path gives it (ehf.pipeline.run_arrays)."""
+    """The summary of one run as the per-record path gives it (ehf.runs.pipeline.run_arrays)."""
     nan = float("nan")
     try:
         res = run_arrays(a, filter, options, engine="numba")
@@ -62,7 +62,7 @@ def expected_row(a, filter, options):
 
 
 def expected_table(records, cases, jobs):
-    from ehf.batch import COLUMNS
+    from ehf.studies.batch import COLUMNS
     rows = [dict(record=r, configuration=c, **expected_row(records[r], *cases[c]))
             for r, c in jobs]
     return pd.DataFrame(rows, columns=list(COLUMNS))
@@ -70,7 +70,7 @@ def expected_table(records, cases, jobs):
 
 @pytest.fixture(scope="module")
 def table(records):
-    from ehf import batch
+    from ehf.studies import batch
     return batch.run_batch(Options().model(), records, configurations(CASES), workers=2)
 
 
@@ -88,14 +88,14 @@ def test_every_number_equals_the_per_record_path_run_by_run(records, table):
 
 
 def test_one_or_two_threads_give_the_same_table(records, table):
-    from ehf import batch
+    from ehf.studies import batch
     assert len(table) > 2 * batch.CHUNK_JOBS                  # the threads share chunks
     one = batch.run_batch(Options().model(), records, configurations(CASES), workers=1)
     pd.testing.assert_frame_equal(one, table, check_exact=True)
 
 
 def test_explicit_jobs_in_their_order_and_a_window(records, table):
-    from ehf import batch
+    from ehf.studies import batch
     jobs = [(1, 2), (0, 0), (1, 2), (2, 4)]
     some = batch.run_batch(Options().model(), records, configurations(CASES), jobs=jobs)
     expected = table.set_index(["record", "configuration"]).loc[jobs].reset_index()
@@ -112,7 +112,7 @@ def test_explicit_jobs_in_their_order_and_a_window(records, table):
 
 
 def test_the_printed_equations_model(records):
-    from ehf import batch
+    from ehf.studies import batch
     o = Options(kinematics="printed", dss="printed")
     cases = [("ekf", o), ("soehf", o.replace(gamma=1e-3))]
     got = batch.run_batch(o.model(), records[:2], configurations(cases))
@@ -122,7 +122,7 @@ def test_the_printed_equations_model(records):
 
 
 def test_no_jobs_gives_an_empty_table(records):
-    from ehf import batch
+    from ehf.studies import batch
     got = batch.run_batch(Options().model(), records, configurations(CASES), jobs=[])
     assert got.empty and list(got.columns) == list(batch.COLUMNS)
 
@@ -138,15 +138,15 @@ def test_no_jobs_gives_an_empty_table(records):
     (dict(configurations="R 3x3"), "configuration 0 does not match the CBERS-2 model: the "
                                    "model has 6 states and 4 measurements"),
     (dict(configurations="x0 of 2"), "configuration 0 does not match.*x0 has 2 states"),
-    (dict(configurations="no state"), r"configuration 0 must be a pair \(ehf.recursion.Param"),
-    (dict(records="frame"), "record 0 must be ehf.pipeline.Arrays"),
+    (dict(configurations="no state"), r"configuration 0 must be a pair \(ehf.core.recursion.Param"),
+    (dict(records="frame"), "record 0 must be ehf.runs.pipeline.Arrays"),
     (dict(records="short u"), r"record 0: u must have shape \(601, 3\)"),
     (dict(window=lambda t: t[1:] > 0), r"window\(t\) must be a mask of shape"),
 ])
 def test_bad_input_is_a_value_error(records, change, message):
-    from ehf import batch
-    from ehf.examples import Pendulum
-    from ehf.recursion import Parameters, State
+    from ehf.studies import batch
+    from ehf.models.examples import Pendulum
+    from ehf.core.recursion import Parameters, State
     a = records[0]
     o = Options()
     kw = dict(model=o.model(), records=records[:1], configurations=configurations(CASES[:1]))
@@ -168,7 +168,8 @@ def test_bad_input_is_a_value_error(records, change, message):
 def test_the_shipped_records_whole():
     """The long records: a whole orbit each, where the bound policy's P grows far (and any
     difference in the order of operations would show)."""
-    from ehf import batch, data
+    from ehf import data
+    from ehf.studies import batch
     shipped = [arrays(data.load(data.shipped(name))) for name in ("default", "stress")]
     dt = shipped[0].dt_nominal
     got = batch.run_batch(Options().model(), shipped, configurations(CASES, dt), workers=2)

@@ -69,7 +69,7 @@ def _check_importable(cwd):
     the browser, whatever ran before."""
     probe = subprocess.run(
         [sys.executable, "-c", "import matplotlib; matplotlib.use('Agg'); "
-                               "from ehf.explorer import Explorer; Explorer()"],
+                               "from ehf.apps.explorer import Explorer; Explorer()"],
         cwd=cwd, capture_output=True, text=True, timeout=RUN_SECONDS)
     if probe.returncode:
         pytest.fail(f"the explorer could not be built in {cwd} (as its kernel will): "

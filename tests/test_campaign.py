@@ -20,9 +20,10 @@ import pandas as pd
 import psutil
 import pytest
 
-from ehf import campaign as cmp, montecarlo as mcm, simulate as sim
-from ehf.options import Options
-from ehf.store import COLUMNS, KEY, VOLATILE, Store, StoreError
+from ehf.models.cbers2 import simulate as sim
+from ehf.studies import campaign as cmp, montecarlo as mcm
+from ehf.runs.options import Options
+from ehf.studies.store import COLUMNS, KEY, VOLATILE, Store, StoreError
 
 ROOT = Path(__file__).resolve().parents[1]
 #: Short records keep the cluster tests cheap: 600 steps each.
@@ -137,7 +138,7 @@ def test_a_run_that_raises_or_diverges_is_recorded():
 
 
 def test_campaign_command_errors_are_one_line_exit_1(tmp_path, capsys):
-    from ehf import cli
+    from ehf.apps import cli
     (tmp_path / "mine").mkdir()
     (tmp_path / "mine" / "notes.txt").write_text("not a store")
     spec = tmp_path / "bad.toml"
@@ -191,7 +192,7 @@ def test_cluster_listens_on_localhost_only(cluster):
 @pytest.mark.slow
 def test_local_workers_keep_the_default_malloc_trimming(cluster):
     """Dask's MALLOC_TRIM_THRESHOLD_ made simulating and scoring 1.4x slower on a worker
-    (ehf.campaign.DROPPED_ENVIRON); the rest of its worker environment is kept."""
+    (ehf.studies.campaign.DROPPED_ENVIRON); the rest of its worker environment is kept."""
     environ = cluster.run(lambda: dict(os.environ))
     assert len(environ) == 2
     for env in environ.values():
@@ -223,7 +224,7 @@ def test_resume_skips_stored_runs_and_records_failures(cluster, tmp_path):
 
 @pytest.mark.slow
 def test_campaign_command_with_a_spec_file_on_a_scheduler(cluster, tmp_path, capsys):
-    from ehf import cli
+    from ehf.apps import cli
     spec = tmp_path / "c.toml"
     spec.write_text(f'store = "{tmp_path / "s"}"\nscenario = ["default"]\nfilters = "ekf,ehf"\n'
                     f'gamma = [1e-3, 0.3333333333333333]\nseeds = "7:9"\nduration = {DURATION}\n'

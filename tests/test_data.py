@@ -7,8 +7,10 @@ import pandas as pd
 import pytest
 
 import ehf
-from ehf import cbers2, data, simulate as sim
-from ehf.cli import main
+from ehf import data
+from ehf.models import cbers2
+from ehf.models.cbers2 import simulate as sim
+from ehf.apps.cli import main
 
 STATE_TRUE = ["phi_true", "theta_true", "psi_true", "eps_x_true", "eps_y_true", "eps_z_true"]
 

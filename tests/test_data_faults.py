@@ -9,7 +9,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ehf import data, simulate as sim
+from ehf import data
+from ehf.models.cbers2 import simulate as sim
 
 
 @pytest.fixture(scope="module")

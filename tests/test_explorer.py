@@ -7,8 +7,9 @@ import pytest
 matplotlib.use("Agg")
 pytest.importorskip("ipywidgets")
 
-from ehf import data, simulate as sim  # noqa: E402
-from ehf.explorer import Explorer  # noqa: E402
+from ehf import data  # noqa: E402
+from ehf.models.cbers2 import simulate as sim
+from ehf.apps.explorer import Explorer  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -81,8 +82,8 @@ def test_view_toggle_shows_estimates_without_rerunning(explorer):
 
 def test_readout_gives_the_whole_record_gamma_limit_not_a_per_step_hint(explorer):
     """The limit shown is one a whole run survives (ehf.gamma_limit), cached per record."""
-    from ehf import pipeline
-    from ehf.options import Options
+    from ehf.runs import pipeline
+    from ehf.runs.options import Options
     explorer.filters.value = "EKF, EHF and SOEHF"
     explorer.record.value = "default"
     explorer.weighting.value = "identity"
@@ -104,7 +105,7 @@ def test_atlas_shows_the_slider_the_limits_and_the_sun_windows(explorer):
         assert explorer.limit_lines[name].get_visible()
     lo, hi = explorer.atlas.get_ylim()
     assert lo < min(explorer.gamma_limit("ehf"), 1e-3) and explorer.atlas.get_yscale() == "log"
-    from ehf.explorer import sun_windows
+    from ehf.apps.explorer import sun_windows
     windows = sun_windows(explorer.records[explorer.record.value])
     assert len(explorer.spans) == sum(map(len, windows.values())) > 0   # shaded, one per window
     explorer.filters.value = "EKF"
@@ -128,7 +129,7 @@ def test_axes_scale_from_the_reference_and_name_what_runs_off(explorer):
 
 
 def test_envelope_keeps_peaks_and_gaps():
-    from ehf.explorer import envelope
+    from ehf.apps.explorer import envelope
     x = np.arange(10_000.0)
     y = np.zeros_like(x)
     y[1234], y[8000] = 5.0, -7.0
@@ -144,7 +145,7 @@ def test_envelope_keeps_peaks_and_gaps():
 
 
 def test_sun_windows_are_where_the_sun_sensors_report():
-    from ehf.explorer import sun_windows
+    from ehf.apps.explorer import sun_windows
     record = data.load(data.shipped("default"))
     spans = sun_windows(record)
     (a, b), = spans["dss1"]
@@ -152,8 +153,8 @@ def test_sun_windows_are_where_the_sun_sensors_report():
 
 
 def test_readout_says_whether_P_is_honest(explorer):
-    """NEES of each shown filter against the chi-square(6) band (ehf.metrics)."""
-    from ehf.metrics import nees_blocks
+    """NEES of each shown filter against the chi-square(6) band (ehf.runs.metrics)."""
+    from ehf.runs.metrics import nees_blocks
     explorer.filters.value = "EKF and SOEHF"
     explorer.gamma.value = 1e-3
     summary = explorer.nees_summary()

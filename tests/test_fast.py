@@ -1,6 +1,6 @@
-"""The compiled engine (ehf.fast) equals the reference engine (ehf.filters) to 1e-10.
+"""The compiled engine (ehf.filters.fast) equals the reference engine (ehf.filters) to 1e-10.
 
-Both run the same functions of ehf.recursion; what these tests guard is the compiled
+Both run the same functions of ehf.core.recursion; what these tests guard is the compiled
 Cholesky factor, the compiled model and the loop around them.
 """
 
@@ -9,11 +9,12 @@ import importlib.util
 import numpy as np
 import pytest
 
-from ehf import data, registry
-from ehf.options import Options
-from ehf.pipeline import arrays, run_arrays
-from ehf.recursion import FilterError
-from ehf.simulate import STRESS, simulate
+from ehf import data
+from ehf.filters import registry
+from ehf.runs.options import Options
+from ehf.runs.pipeline import arrays, run_arrays
+from ehf.core.recursion import FilterError
+from ehf.models.cbers2.simulate import STRESS, simulate
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("numba") is None,
                                 reason="numba not installed")
@@ -108,7 +109,7 @@ def test_fast_raise_policy_names_the_same_step(default):
 
 
 def test_fast_reports_progress_and_returns_the_final_state(default):
-    from ehf import fast
+    from ehf.filters import fast
     options = Options()
     model, state = options.model(), options.initial_state()
     parameters = options.parameters("soehf", dt=0.5)
@@ -128,7 +129,7 @@ def test_fast_reports_progress_and_returns_the_final_state(default):
 
 
 def test_without_numba_auto_falls_back_with_a_warning(default, monkeypatch):
-    from ehf import pipeline
+    from ehf.runs import pipeline
     short = arrays(simulate(duration=60.0))
     expected = run_arrays(short, "ekf", engine="numpy")
     monkeypatch.setattr(pipeline.importlib.util, "find_spec", lambda name: None)
@@ -142,9 +143,9 @@ def test_without_numba_auto_falls_back_with_a_warning(default, monkeypatch):
 
 
 def test_fast_engine_refuses_other_models():
-    from ehf import fast
-    from ehf.examples import Pendulum
-    from ehf.recursion import Parameters, State
+    from ehf.filters import fast
+    from ehf.models.examples import Pendulum
+    from ehf.core.recursion import Parameters, State
     p = Parameters(Q=np.eye(2) * 1e-4, R=np.eye(1))
     with pytest.raises(ValueError, match="CBERS-2 model only"):
         fast.run(Pendulum(), p, State.initial([0.0, 0.0], np.eye(2)), np.zeros((2, 1)),
@@ -164,7 +165,7 @@ def test_gamma_limit_is_the_largest_gamma_a_whole_run_survives(weighting):
     """A run at the limit keeps Eq. 15 at every step; one just above it fails. The
     per-step hint of a run (min gamma_max) is no such limit: it is far above it."""
     import ehf
-    from ehf.metrics import nominal_share
+    from ehf.runs.metrics import nominal_share
     record = data.load(data.shipped("default"))
     options = Options(S_bar=weighting)
     limit = ehf.gamma_limit(record, "ehf", options, rtol=0.01)

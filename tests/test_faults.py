@@ -4,7 +4,7 @@ Every case checks the exact behaviour (exit status, the one ``error:`` line, the
 that nothing partial is left on disk: no ``.tmp-``/``.old-`` folder next to ``--out``, no
 half-written file, and an earlier output untouched where the run failed.
 
-The CLI runs in-process (``ehf.cli.main`` returns the exit status) except for SIGINT and the
+The CLI runs in-process (``ehf.apps.cli.main`` returns the exit status) except for SIGINT and the
 console script. Records are short simulations (600 s at 2 Hz) unless a case needs more.
 """
 
@@ -28,10 +28,11 @@ import pandas as pd
 import pytest
 
 import ehf
-from ehf import data, plots
-from ehf.cli import main
-from ehf.options import Options
-from ehf.simulate import simulate
+from ehf import data
+from ehf.apps import plots
+from ehf.apps.cli import main
+from ehf.runs.options import Options
+from ehf.models.cbers2.simulate import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 SENSORS = ["dss1", "dss2", "ires_roll", "ires_pitch"]
@@ -361,7 +362,7 @@ def test_after_a_gap_the_ekf_P_tells_the_truth(gap):
     """The issue's target: over the 600 s after a 1000 s gap, the EKF's MSE / mean P is at
     most 3 in every state (it was about 20 000 when one step spanned the gap with the Q
     of half a second); the gyro biases are not corrupted by the re-acquisition."""
-    from ehf import metrics, pipeline
+    from ehf.runs import metrics, pipeline
     record = data.load(data.shipped())
     cut = record[(record.t < 2000.0) | (record.t >= 2000.0 + gap)].reset_index(drop=True)
     a = pipeline.arrays(cut)
@@ -785,7 +786,7 @@ def test_progress_off_a_terminal_is_plain_lines(figures_run):
                          ids=["api-list", "api-ndarray"])
 def test_compare_api_refuses_a_non_frame_clearly(record):
     with pytest.raises(data.RecordError, match=r"DataFrame") as exc:
-        ehf.pipeline.compare(record)
+        ehf.runs.pipeline.compare(record)
     assert isinstance(exc.value, ValueError)
     assert not isinstance(exc.value, AttributeError)
 

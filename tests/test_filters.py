@@ -4,12 +4,12 @@ a textbook nonlinear model, Eq. 15 policies and input checks."""
 import numpy as np
 import pytest
 
-from ehf import cbers2
-from ehf.examples import Linear, Pendulum
-from ehf.filters import EHF, EKF, SOEHF, FilterError
-from ehf.pipeline import arrays
-from ehf.tuning import default_tuning
-from ehf.simulate import simulate
+from ehf.models import cbers2
+from ehf.models.examples import Linear, Pendulum
+from ehf.filters.extended import EHF, EKF, SOEHF, FilterError
+from ehf.runs.pipeline import arrays
+from ehf.models.cbers2.tuning import default_tuning
+from ehf.models.cbers2.simulate import simulate
 
 X0 = np.array([0.0, 0.0, 0.0, 5.76, 4.64, 2.68])
 
@@ -295,7 +295,7 @@ def test_policies_that_fall_back_run_an_ekf_step(policy):
 def test_guard_keeps_gamma_while_the_a_priori_condition_has_its_margin():
     """With no measurement and P = 10 the a-priori limit is 1/10; the guard runs gamma only
     while gamma (1 + 1/GUARD) stays below it, and an EKF step just above that."""
-    from ehf.recursion import GUARD
+    from ehf.core.recursion import GUARD
     model = Linear(np.eye(1), np.eye(1))
     below = EHF(model, [0.0], [[10.0]], [[0.0]], [[1.0]], gamma=0.1 / (1 + 1 / GUARD) * 0.999,
                 infeasible="guard")

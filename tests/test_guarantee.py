@@ -2,7 +2,7 @@
 
 ``J = sum_k ||x_k - xhat_k||^2_Sbar / (||x_0 - xhat_0||^2_{P0^-1} + sum_k ||w_k||^2_{Q^-1}
 + sum_k ||v_k||^2_{R^-1})``, k = 0 .. N-1, on linear models, for the package's EHF and EKF
-(innovation gate off, Eq. 15 failures raise). What holds (``ehf.guarantee``):
+(innovation gate off, Eq. 15 failures raise). What holds (``ehf.studies.guarantee``):
 
 * the **predicted** estimate (``filter.x`` before step k) has ``J < 1/gamma`` for every
   disturbance when the **a-priori** condition ``P_k^-1 - gamma Sbar > 0`` holds at every step;
@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 
-from ehf.filters import FilterError
-from ehf.guarantee import (adversarial_disturbances, energy_ratio, energy_terms, gamma_limits,
+from ehf.filters.extended import FilterError
+from ehf.studies.guarantee import (adversarial_disturbances, energy_ratio, energy_terms, gamma_limits,
                            linear_filter, linear_system, quadratic_sum, run_filter, simulate)
 
 # A 2-state linear model (position-like state observed, rate-like state not), N = 25 steps.
@@ -280,8 +280,10 @@ def test_the_a_priori_condition_decides_on_random_systems():
 def test_compare_reports_the_energy_ratio_beside_its_bound():
     """On the shipped record: J of every filter, from the compiled disturbances, equals the
     one computed here by hand from the Python ones, and sits beside 1/gamma."""
-    from ehf import data, guarantee, pipeline
-    from ehf.options import Options
+    from ehf import data
+    from ehf.runs import pipeline
+    from ehf.studies import guarantee
+    from ehf.runs.options import Options
     record = data.load(data.shipped())
     options = Options(gamma=1e-3)
     _, metrics, results = pipeline.compare(record, options=options)

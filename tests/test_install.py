@@ -41,7 +41,7 @@ def test_the_wheel_carries_the_records_and_the_data_card(wheel):
     names = zipfile.ZipFile(wheel).namelist()
     for name in ("cbers2_default.csv", "cbers2_stress.csv", "README.md"):
         assert f"ehf/records/{name}" in names
-    assert "ehf/_generated.py" in names and "ehf/recursion.py" in names
+    assert "ehf/models/cbers2/_generated.py" in names and "ehf/core/recursion.py" in names
 
 
 @pytest.mark.slow
@@ -68,7 +68,7 @@ def test_wheel_installs_into_a_clean_venv_and_runs_compare_from_elsewhere(wheel,
 
 
 def test_engine_numpy_never_imports_numba(tmp_path):
-    code = ("import sys; from ehf.cli import main; "
+    code = ("import sys; from ehf.apps.cli import main; "
             "rc = main(['compare', '--engine', 'numpy', '--filters', 'ekf', '--no-figures', "
             "'--quiet', '--out', 'o']); print(rc, 'numba' in sys.modules)")
     out = run([sys.executable, "-c", code], cwd=tmp_path)
@@ -81,7 +81,7 @@ def test_without_a_writable_cache_the_compiled_engine_runs_uncached_with_a_notic
     env = dict(os.environ, XDG_CACHE_HOME="/proc/version/cache", HOME="/proc/version")
     env.pop("EHF_CACHE_DIR", None)
     env.pop("NUMBA_CACHE_DIR", None)
-    code = ("import ehf.fast as f; from ehf import pipeline, simulate; "
+    code = ("import ehf.filters.fast as f; from ehf import pipeline, simulate; "
             "r = pipeline.run_arrays(pipeline.arrays(simulate.simulate(duration=30.0)), 'ekf', "
             "engine='numba'); print('cache', f.CACHE_DIR, r.x.shape)")
     out = run([sys.executable, "-c", code], cwd=tmp_path, env=env)
@@ -100,7 +100,7 @@ def test_stale_compiled_code_is_pruned_and_nothing_else(tmp_path):
     fast.STALE_DAYS go, the one in use, fresh ones and anything not ours stay."""
     import time
 
-    from ehf import fast
+    from ehf.filters import fast
 
     def cache(name, age_days, files=("x.nbi", "x.nbc")):
         d = tmp_path / name

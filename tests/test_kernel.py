@@ -1,4 +1,4 @@
-"""The fixed-size compiled step (ehf.kernel) computes what ehf.recursion states.
+"""The fixed-size compiled step (ehf.core.kernel) computes what ehf.core.recursion states.
 
 Step by step on random inputs, for every rung, policy, S_bar form and pattern of missing or
 gated measurements; whole runs are compared in tests/test_fast.py.
@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from ehf import recursion, registry
-from ehf.recursion import BOUND, EKF_STEP, GUARDED, OK, RAISE
+from ehf.core import recursion
+from ehf.filters import registry
+from ehf.core.recursion import BOUND, EKF_STEP, GUARDED, OK, RAISE
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("numba") is None,
                                 reason="numba not installed")
@@ -23,11 +24,11 @@ n, m = 6, 4
 def compiled():
     import numba
 
-    from ehf import kernel
+    from ehf.core import kernel
 
     @numba.njit
     def step(x, P, Pbar, lam, y, at, Q, R, S_bar, CFG):
-        ws = kernel.workspace()
+        ws = kernel.workspace(x.shape[0], y.shape[0])
         status, detail, min_eig, gamma_max, g, feasible = kernel.step(
             ws, x, P, Pbar, lam, y, at, Q, R, S_bar, CFG[0])
         return (status, detail, min_eig, gamma_max, g, feasible, ws.x_next.copy(),
@@ -36,7 +37,7 @@ def compiled():
 
     @numba.njit
     def smallest(A, start):
-        ws = kernel.workspace()
+        ws = kernel.workspace(n, m)
         return kernel.smallest_eigenvalue(A, start, ws.T, ws.d, ws.c)
 
     return step, smallest
@@ -49,8 +50,9 @@ def spd(rng, scales):
     return 0.5 * (A + A.T)
 
 
-def case(rng, missing=(), big_residual=(), second=True):
-    """A step's inputs in the scales of the CBERS-2 filter (deg, deg/h)."""
+def case(rng, missing=(), big_residual=(), second=True, n=n, m=m):
+    """A step's inputs in the scales of the CBERS-2 filter (deg, deg/h), n states and m
+    measurements (CBERS-2's 6 and 4 unless told)."""
     x = rng.normal(size=n)
     P = spd(rng, 10 ** rng.uniform(-4, 0, n))
     Pbar = spd(rng, 10 ** rng.uniform(-6, -3, n)) if second else np.zeros((n, n))
@@ -89,6 +91,7 @@ def eq15_limit(inputs, S_bar):
 def both(compiled, inputs, rung, gamma, S_bar, policy, G_is_M=True, gate=recursion.GATE):
     """``recursion.step`` and the kernel's on the same inputs and parameters."""
     x, P, Pbar, lam, y, fx, F, fH, hx, H, hH, Q, R = inputs
+    m = y.size
     # R as given, even where it is not positive definite (the failure tests): the config
     # takes a valid R, and the step reads the given one.
     p = recursion.Parameters(Q=Q, R=np.eye(m), **RUNGS[rung], gamma=gamma,
@@ -135,6 +138,22 @@ def test_kernel_step_equals_recursion_step(compiled, rung, S_bar, policy):
     assert OK in statuses
     if policy == RAISE and rung != "ekf":
         assert recursion.EQ15_FAILED in statuses         # the infeasible gammas were reached
+
+
+@pytest.mark.parametrize("rung", RUNGS)
+@pytest.mark.parametrize("sizes", [(2, 1), (3, 2), (9, 5)])
+def test_kernel_step_runs_at_any_size(compiled, rung, sizes):
+    """The kernel takes its sizes from its arrays: the same step as recursion's at sizes
+    other than CBERS-2's, S_bar = I and a graded one, missing rows included."""
+    k, q = sizes
+    rng = np.random.default_rng(zlib.crc32(f"{rung} {sizes}".encode()))
+    for trial in range(6):
+        missing = () if trial % 2 == 0 else (q - 1,)
+        inputs = case(rng, missing=missing, second=RUNGS[rung]["second"], n=k, m=q)
+        S_bar = np.eye(k) if trial % 3 else np.diag(10.0 ** np.arange(k))
+        gamma = eq15_limit(inputs, S_bar) * 10 ** rng.uniform(-1, 1)
+        ref, got = both(compiled, inputs, rung, gamma, S_bar, GUARDED)
+        assert_same(ref, got)
 
 
 def test_kernel_gate_and_G_choice_equal_recursion(compiled):

@@ -3,8 +3,10 @@
 import numpy as np
 import pytest
 
-from ehf import ladder as L, metrics, simulate as sim
-from ehf.options import Options
+from ehf.models.cbers2 import simulate as sim
+from ehf.runs import metrics
+from ehf.studies import ladder as L
+from ehf.runs.options import Options
 
 
 def test_nees_by_hand():
@@ -42,7 +44,7 @@ def test_nees_of_a_consistent_estimator_lies_in_its_band():
 
 
 def test_score_J_is_the_pipelines_energy_ratio():
-    from ehf import pipeline
+    from ehf.runs import pipeline
     a = pipeline.arrays(sim.simulate(L.window(sim.DEFAULT, 1300.0, 200.0)))
     o = Options(S_bar="attitude")
     res = pipeline.run_arrays(a, "ekf", o)

@@ -3,9 +3,11 @@
 import numpy as np
 import pytest
 
-from ehf import derivation, mekf, metrics, pipeline, simulate as sim, tuning
-from ehf.options import Options
-from ehf.recursion import Parameters
+from ehf.filters import mekf
+from ehf.models.cbers2 import derivation, simulate as sim, tuning
+from ehf.runs import metrics, pipeline
+from ehf.runs.options import Options
+from ehf.core.recursion import Parameters
 
 RNG = np.random.default_rng(7)
 
@@ -26,7 +28,7 @@ def random_attitude(scale=40.0):
 
 
 def test_generated_mekf_code_is_current():
-    """The committed ehf/_generated_mekf.py is exactly what the sympy derivation produces."""
+    """The committed ehf/models/cbers2/_generated_mekf.py is exactly what the sympy derivation produces."""
     assert derivation.generated_mekf_path().read_text() == derivation.generate_mekf_source()
 
 
@@ -218,7 +220,7 @@ def test_the_slew_scenario_turns_the_body_and_the_gyros_see_it():
 
 
 def test_a_bridged_gap_runs_the_same_in_both_engines():
-    """A 30 s telemetry gap is bridged in sub-steps (``ehf.pipeline.arrays``), as for the
+    """A 30 s telemetry gap is bridged in sub-steps (``ehf.runs.pipeline.arrays``), as for the
     other filters; P grows across it far more than over an ordinary step."""
     record = sim.simulate(sim.DEFAULT, duration=200.0)
     record = record[(record["t"] < 100.0) | (record["t"] >= 130.0)].reset_index(drop=True)

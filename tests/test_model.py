@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from ehf import cbers2, derivation
+from ehf.models import cbers2
+from ehf.models.cbers2 import derivation
 
 RNG = np.random.default_rng(12)
 VARIANTS = [(k, d) for k in derivation.KINEMATICS for d in derivation.DSS_FORMS]
@@ -46,13 +47,13 @@ def test_numeric_model_imports_without_sympy():
     """The generated code is what runs: importing the model never re-derives it."""
     import subprocess
     import sys
-    code = "import sys, ehf.cbers2, ehf.filters; print('sympy' in sys.modules)"
+    code = "import sys, ehf.models.cbers2, ehf.filters; print('sympy' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 
 
 def test_generated_code_is_current():
-    """The committed ehf/_generated.py is exactly what the sympy derivation produces."""
+    """The committed ehf/models/cbers2/_generated.py is exactly what the sympy derivation produces."""
     assert derivation.generated_path().read_text() == derivation.generate_source()
 
 
@@ -111,7 +112,7 @@ def test_printed_and_corrected_dss_differ_only_in_the_third_sun_component():
 
 def test_corrected_sun_vector_is_the_first_order_rotation():
     """The corrected Eq. 17 is C(phi, theta, psi) S0 to first order in the angles."""
-    from ehf.simulate import dcm
+    from ehf.models.cbers2.simulate import dcm
     s = random_sun(1)[0]
     a = np.deg2rad([0.2, -0.3, 0.25])
     exact = dcm(a[None, 0], a[None, 1], a[None, 2])[0] @ s
@@ -123,7 +124,7 @@ def test_corrected_sun_vector_is_the_first_order_rotation():
 
 
 def test_derived_kinematics_is_the_symbolic_expansion():
-    """The "derived" Eq. 16 in ehf.derivation equals the expansion of the exact 3-2-1 kinematics."""
+    """The "derived" Eq. 16 in ehf.models.cbers2.derivation equals the expansion of the exact 3-2-1 kinematics."""
     import sympy as sp
     d = derivation
     expansion = d.derived_kinematics()         # rad, rad/s, g meaning g - eps

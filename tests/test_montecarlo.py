@@ -4,8 +4,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ehf import cbers2, metrics, montecarlo as mcm, plots
-from ehf.options import Options
+from ehf.apps import plots
+from ehf.models import cbers2
+from ehf.runs import metrics
+from ehf.studies import montecarlo as mcm
+from ehf.runs.options import Options
 
 
 @pytest.fixture(scope="module")
@@ -91,7 +94,7 @@ def test_gamma_sweep_shapes():
 def test_notebook_figures_have_labels():
     import matplotlib
     matplotlib.use("Agg")
-    from ehf import derivation as d
+    from ehf.models.cbers2 import derivation as d
     fig = plots.frames_figure()
     ax = fig.axes[0]
     assert ax.get_xlabel() and ax.get_ylabel() and ax.get_title()

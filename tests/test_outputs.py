@@ -1,4 +1,4 @@
-"""Outputs are whole or absent (ehf.outputs): refusals, the swap, interrupts, the manifest."""
+"""Outputs are whole or absent (ehf.apps.outputs): refusals, the swap, interrupts, the manifest."""
 
 import errno
 import hashlib
@@ -15,8 +15,8 @@ import pandas as pd
 import pytest
 
 import ehf
-from ehf import outputs
-from ehf.outputs import OutputDir, OutputError, output_dir, write_csv
+from ehf.apps import outputs
+from ehf.apps.outputs import OutputDir, OutputError, output_dir, write_csv
 
 ROOT = Path(__file__).resolve().parents[1]
 FRAME = pd.DataFrame({"t": [0.0, 0.5, 1.0], "phi": [0.123456789, -1.5, 2.0e-7]})
@@ -313,7 +313,7 @@ def test_sha256_streams(tmp_path):
 SLOW_WRITER = textwrap.dedent("""
     import sys, time
     from pathlib import Path
-    from ehf.outputs import OutputDir
+    from ehf.apps.outputs import OutputDir
     out, marker = sys.argv[1], Path(sys.argv[2])
     with OutputDir(out) as o:
         for i in range(3000):           # at most ~30 s if the signal never comes
@@ -358,7 +358,7 @@ def test_a_ctrl_c_held_back_while_staging_is_created_leaves_nothing(tmp_path, mo
     """The deferred SIGINT arrives when __enter__'s guarded block ends, before the caller's
     with-block exists to clean up: __enter__ itself must remove the staging folder."""
     import contextlib
-    from ehf import outputs
+    from ehf.apps import outputs
 
     @contextlib.contextmanager
     def deliver_at_end():

@@ -7,9 +7,10 @@ import pytest
 
 matplotlib.use("Agg")
 
-from ehf import data, plots  # noqa: E402
-from ehf.options import Options  # noqa: E402
-from ehf.pipeline import compare  # noqa: E402
+from ehf import data  # noqa: E402
+from ehf.apps import plots
+from ehf.runs.options import Options  # noqa: E402
+from ehf.runs.pipeline import compare  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +77,7 @@ def test_the_bias_P_unit_is_deg_per_hour_squared(wild):
 
 
 def test_curves_off_scale_at_the_same_value_share_one_note():
-    from ehf.plots import offscale_notes
+    from ehf.apps.plots import offscale_notes
     up = np.array([0.0, 5.0])
     notes = offscale_notes(-1.0, 1.0, "deg", [("ekf", up), ("ehf", up), ("soehf", 2 * up)])
     assert notes == ["EKF, EHF off scale: up to 5 deg", "SOEHF off scale: up to 10 deg"]

@@ -6,10 +6,11 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from ehf import cli, data
-from ehf.metrics import rmse_table
-from ehf.options import Options
-from ehf.pipeline import compare
+from ehf import data
+from ehf.apps import cli
+from ehf.runs.metrics import rmse_table
+from ehf.runs.options import Options
+from ehf.runs.pipeline import compare
 
 README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
 
@@ -48,7 +49,8 @@ def test_readme_paper_parameters_table(record):
 def test_readme_policy_table_and_the_sixty_records():
     """The policy table's robust facts, and compare on the same 60 records: every filter
     ends under the default policy, and the EKF's rows equal a run of the EKF alone."""
-    from ehf import montecarlo as mcm, simulate as sim
+    from ehf.models.cbers2 import simulate as sim
+    from ehf.studies import montecarlo as mcm
     study = mcm.policy_study(n_runs=30)
     table = mcm.policy_table(study)
     printed = table.to_string(float_format=lambda v: f"{v:.4g}")
@@ -98,7 +100,8 @@ def test_readme_monte_carlo_conclusion():
     """Notebook 4's experiment, as the README summarises it: at the largest gamma that keeps
     Eq. 15 at every step, SOEHF gyro-bias RMSE is within a few percent of the EKF's, never
     better by more than 1 %, and where significantly different more often worse."""
-    from ehf import montecarlo as mcm, simulate as sim
+    from ehf.models.cbers2 import simulate as sim
+    from ehf.studies import montecarlo as mcm
 
     assert "within a few percent of the EKF's" in README and "never better by more than 1 %" in README
     sweep = mcm.gamma_sweep([1e-5, 1e-4, 3e-4, 1e-3, 2e-3, 5e-3, 1e-2], n_runs=8)
@@ -129,8 +132,8 @@ def test_readme_feasibility_atlas_numbers(record):
     """The whole-record gamma limit predicted from the starting yaw information and the
     steps before a sun sensor sees the sun, against the bisection (README, explorer)."""
     import numpy as np
-    from ehf.explorer import sun_windows
-    from ehf.pipeline import gamma_limit
+    from ehf.apps.explorer import sun_windows
+    from ehf.runs.pipeline import gamma_limit
     minutes = (record["t"] - record["t"].iloc[0]).to_numpy() / 60
     first_sun = min(a for spans in sun_windows(record).values() for a, _ in spans)
     steps = int(np.searchsorted(minutes, first_sun))

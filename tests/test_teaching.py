@@ -1,4 +1,4 @@
-"""The primer's computations (ehf/teaching.py): each checked against what it claims to show."""
+"""The primer's computations (ehf/apps/teaching.py): each checked against what it claims to show."""
 
 import matplotlib
 
@@ -7,11 +7,12 @@ matplotlib.use("Agg")
 import numpy as np
 import pytest
 
-from ehf import data, teaching as T
-from ehf.options import Options
-from ehf.examples import Linear, Pendulum
-from ehf.filters import EHF
-from ehf.recursion import FilterError
+from ehf import data
+from ehf.apps import teaching as T
+from ehf.runs.options import Options
+from ehf.models.examples import Linear, Pendulum
+from ehf.filters.extended import EHF
+from ehf.core.recursion import FilterError
 
 
 def test_scalar_game_next_estimate_is_the_package_ehf_and_the_minimax_of_the_two_step_cost():
@@ -103,7 +104,7 @@ def test_teaching_step_is_the_package_step():
 def test_weakest_direction_before_the_sun_is_roll_bias_with_yaw():
     """Before the DSS see the sun the least-informed direction is the roll-axis bias moving
     with yaw, delta psi = delta eps_x / (3600 omega0), and yaw's own P has fallen."""
-    from ehf.cbers2 import OMEGA0
+    from ehf.models.cbers2 import OMEGA0
     record = data.load(data.shipped("default")).iloc[:2801]
     t = T.weakest_direction(record, Options(), [0, 500, 1500, 2800])
     assert t.loc[0, "min_eig"] == pytest.approx(4.0)            # 1/P0 = 1/0.5^2

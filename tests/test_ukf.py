@@ -1,4 +1,4 @@
-"""The unscented Kalman filter (ehf.ukf): the Kalman filter on a linear model, missing rows,
+"""The unscented Kalman filter (ehf.filters.ukf): the Kalman filter on a linear model, missing rows,
 the pendulum, angle residuals, run() against stepping by hand, input checks, the innovation
 gate and CBERS-2 against the EKF."""
 
@@ -7,13 +7,16 @@ import dataclasses
 import numpy as np
 import pytest
 
-from ehf import cbers2, filters, metrics, tuning, ukf
-from ehf.examples import Linear, Pendulum
-from ehf.filters import EKF
-from ehf.pipeline import arrays
-from ehf.recursion import FilterError, Parameters, State
-from ehf.simulate import simulate
-from ehf.ukf import UKF, SigmaWeights, angle_residual
+from ehf.filters import extended as filters, ukf
+from ehf.models import cbers2
+from ehf.models.cbers2 import tuning
+from ehf.runs import metrics
+from ehf.models.examples import Linear, Pendulum
+from ehf.filters.extended import EKF
+from ehf.runs.pipeline import arrays
+from ehf.core.recursion import FilterError, Parameters, State
+from ehf.models.cbers2.simulate import simulate
+from ehf.filters.ukf import UKF, SigmaWeights, angle_residual
 
 
 def linear_problem(seed=1, N=200):
@@ -320,8 +323,9 @@ def test_cbers2_ukf_is_within_20_percent_of_the_ekf(capsys):
 def test_ukf_runs_in_the_main_job_beside_the_ekf(tmp_path):
     """compare and the CLI take "ukf"; on the shipped record its RMSE is within 5 % of the
     EKF's in every state (the CBERS-2 model is nearly linear over one step)."""
-    from ehf import data, pipeline
-    from ehf.cli import main
+    from ehf import data
+    from ehf.runs import pipeline
+    from ehf.apps.cli import main
     record = data.load(data.shipped())
     _, metrics, results = pipeline.compare(record, filters=("ekf", "ukf"))
     rmse = metrics.pivot(index="filter", columns="state", values="rmse")
@@ -334,7 +338,7 @@ def test_ukf_runs_in_the_main_job_beside_the_ekf(tmp_path):
 # ----------------------------------------------------------------------------- engines
 
 def _engine_runs(a, options):
-    from ehf import pipeline
+    from ehf.runs import pipeline
     return {e: pipeline.run_arrays(a, "ukf", options, engine=e) for e in ("numpy", "numba")}
 
 
@@ -352,7 +356,7 @@ def test_engines_agree_on_the_shipped_record():
     to the last bit on the shipped record (8141 of its 12061 rows have a missing entry).
     Slow: about 5 s of the numpy engine, plus the compile (~20 s) when it is not cached."""
     from ehf import data
-    from ehf.options import Options
+    from ehf.runs.options import Options
     a = arrays(data.load(data.shipped()))
     assert np.isnan(a.y).any(axis=1).sum() > 1000
     _assert_engines_agree(_engine_runs(a, Options()))
@@ -361,8 +365,8 @@ def test_engines_agree_on_the_shipped_record():
 def test_engines_agree_with_gaps_missing_rows_and_rejections():
     """A record with a bridged gap (substeps > 1), rows and whole steps missing, outliers
     the gate rejects, and the printed model variants."""
-    from ehf import simulate as sim
-    from ehf.options import Options
+    from ehf.models.cbers2 import simulate as sim
+    from ehf.runs.options import Options
     rec = simulate(sim.STRESS, duration=300)
     a = arrays(rec)
     y = a.y.copy()

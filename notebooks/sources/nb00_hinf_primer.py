@@ -11,7 +11,7 @@ CELLS = [
 This notebook is for a reader who knows the Kalman filter and the EKF and has never met H∞ filtering. It follows the paper
 (Silva, Kuga & Zanardi, Section 2) from its cost, Eqs. 5–9, to its recursion, Eqs. 10–15, and derives the recursion from the
 cost. Each idea is shown on a model small enough to work by hand, and every filter run goes through the workbook's own filters
-(`ehf.filters`, on the models of `ehf.examples`). The plotting code is in `ehf/teaching.py`, and so is a 15-line numpy EHF
+(`ehf.filters`, on the models of `ehf.models.examples`). The plotting code is in `ehf/apps/teaching.py`, and so is a 15-line numpy EHF
 step to read and type before the package's own code.
 
 The sliders need a running kernel. Below each slider there is a figure at the slider's starting value, so the notebook can
@@ -40,8 +40,10 @@ Contents:
     code("""
 import inspect
 import ipywidgets as w
-from ehf import data, recursion, teaching as T
-from ehf.options import Options
+from ehf import data
+from ehf.apps import teaching as T
+from ehf.core import recursion
+from ehf.runs.options import Options
 """),
     md(r"""
 ## 1 · The game and what γ promises
@@ -93,7 +95,7 @@ state squared, and **γ has the inverse square of the state's units**. The same 
 (section 7).
 
 The first figure checks Eq. 6 on the smallest model there is: a scalar random walk, $x_{k+1} = x_k + w_k$, $y_k = x_k + v_k$,
-over 40 steps. For each γ, `ehf.guarantee.adversarial_disturbances` computes the disturbance that maximises $J_1$ exactly (on a
+over 40 steps. For each γ, `ehf.studies.guarantee.adversarial_disturbances` computes the disturbance that maximises $J_1$ exactly (on a
 linear model the worst case is an eigenvalue problem). Gaussian disturbances, the Kalman filter's assumption, are drawn for
 comparison: 50 seeded records per γ, of which the figure shows the median.
 """),
@@ -156,7 +158,7 @@ minimum on a grid). Its denominator is Eq. 15. So, on the slider below, with p =
 T.interactive(T.plot_scalar_game, gamma=w.FloatSlider(value=1.5, min=0.0, max=3.0, step=0.05, description="γ"))
 """),
     md("At the slider's starting value, γ = 1.5 (with p = r = s = 1 and y = 1). The table runs one step of the package's EHF at each "
-       "γ and computes the one-step game's exact worst case with `ehf.guarantee.adversarial_disturbances`:"),
+       "γ and computes the one-step game's exact worst case with `ehf.studies.guarantee.adversarial_disturbances`:"),
     code("""
 T.plot_scalar_game(1.5)
 plt.show()
@@ -176,7 +178,7 @@ for _, row in game.iterrows():
 **What to notice:** the estimate moves with γ: at γ = 1.5 the package's EHF returns $\hat x_1 = 2.0$, four times the Kalman
 estimate, and at γ = 1.9 it returns 10, ten times the measurement. Over the whole range 1 ≤ γ < 2 the filter runs and Eq. 15
 holds, while the exact worst case, $J_{max} = ps = 1$, is above the bound 1/γ. This is the smallest case of the workbook's finding
-(`ehf/guarantee.py`): **Eq. 15 is necessary for the recursion, the a-priori condition is what the promise needs.**
+(`ehf/studies/guarantee.py`): **Eq. 15 is necessary for the recursion, the a-priori condition is what the promise needs.**
 """),
     md(r"""
 ## 3 · From the game to the recursion: Eqs. 10–14 derived
@@ -219,7 +221,7 @@ pushing $x_k$ along it already breaks Eq. 6. Hence the **a-priori condition $P_k
 it is $P_0^{-1} - \gamma\bar S > 0$, forced by the initial-error term alone (section 2). The measurement term then adds
 $H^TR^{-1}H$, and the curvature becomes $E_k$: **Eq. 15** is what makes $M_k$ invertible in steps 3–4. For a linear model the
 converse holds too: the a-priori condition at every step is sufficient, and the predicted estimate then keeps $J_1 < 1/\gamma$ for
-every disturbance (Hassibi, Sayed & Kailath, 1996 and 1999; `ehf/guarantee.py` checks it with exact worst cases). No theorem of this
+every disturbance (Hassibi, Sayed & Kailath, 1996 and 1999; `ehf/studies/guarantee.py` checks it with exact worst cases). No theorem of this
 kind covers a nonlinear model, where F and H are evaluated at the estimate, nor the filtered estimate $\hat x_k + K_k\tilde y_k$.
 
 **What λ and P̄ are.** By the ansatz, $x_k - \hat x_k = P_k\lambda_k$: **λ is the adversary's worst-case error, in information
@@ -230,7 +232,7 @@ $P_k\lambda_k\lambda_k^TP_k$. **P̄ is that matrix averaged over recent steps** 
 $\bar P_{k+1} = \eta\bar P_k + (1 - \eta)P_k\lambda_k\lambda_k^TP_k$, with η the forgetting factor.
 
 **The EHF step in 15 lines.** Eqs. 10–12 and 15 as just derived, in plain numpy (`T.ehf_step`; `tests/test_teaching.py` holds it
-equal to the package's step on the pendulum of `ehf.examples`, which has a curved f and h):
+equal to the package's step on the pendulum of `ehf.models.examples`, which has a curved f and h):
 """),
     code("""
 print(T.source(T.ehf_step))
@@ -346,8 +348,8 @@ for a linear f). The workbook reports $x^+$ as its estimate.
 
 Section 3 showed the step in 15 lines of numpy. The package computes the same thing more carefully: inverses through Cholesky
 factors (which also test Eq. 15), measurement rows that may be missing, an innovation gate, the Eq. 15 policies and the
-second-order terms. This is the code that runs, in `ehf/recursion.py` (the reference engine runs it as it stands; the compiled
-engine runs the same functions written as fixed-size loops, `ehf/kernel.py`, which `tests/test_kernel.py` holds equal to these).
+second-order terms. This is the code that runs, in `ehf/core/recursion.py` (the reference engine runs it as it stands; the compiled
+engine runs the same functions written as fixed-size loops, `ehf/core/kernel.py`, which `tests/test_kernel.py` holds equal to these).
 The equation functions:
 """),
     code("""
@@ -365,11 +367,11 @@ steps with γ steps is covered by no theorem: its J is not bounded by 1/γ.
 print(T.step_core())
 """),
     md(r"""
-The table's two claims, checked on the pendulum of `ehf.examples` (the state in rad and rad/s, observed through
+The table's two claims, checked on the pendulum of `ehf.models.examples` (the state in rad and rad/s, observed through
 $\sin$ of the angle) with the package's own functions:
 """),
     code("""
-from ehf.examples import Pendulum
+from ehf.models.examples import Pendulum
 pend = Pendulum()
 x, P, R = np.array([0.4, -0.2]), np.array([[0.09, 0.01], [0.01, 0.04]]), np.array([[0.01]])
 H = pend.H(x)
@@ -396,7 +398,7 @@ only at second order in the update, because the pendulum's $f$ is curved. γ mak
 CBERS-2's state mixes angles (deg) and gyro biases (deg/h). A two-state model shows what that does to γ. The angle is measured
 (noise 0.05°, every 0.5 s); the bias is not, and is seen only through the drift it causes,
 $\text{angle}_{k+1} = \text{angle}_k - \Delta t\,\text{bias}_k$. The table gives the largest γ that keeps the a-priori condition
-and Eq. 15 at every step of a minute of this model (120 steps; `ehf.guarantee.gamma_limits`, from the Riccati recursion alone). The same
+and Eq. 15 at every step of a minute of this model (120 steps; `ehf.studies.guarantee.gamma_limits`, from the Riccati recursion alone). The same
 physical filter is written in deg and deg/h, then in rad and rad/s, with three choices of S̄:
 """),
     code("""
@@ -445,7 +447,7 @@ for label, table in runs.items():
     print(f"{label}: smallest per-step largest γ {np.nanmin(table.gamma_max):.3g}; {end}")
 """),
     code("""
-from ehf.cbers2 import OMEGA0
+from ehf.models.cbers2 import OMEGA0
 weak = T.weakest_direction(record, Options(), [0, 500, 1500, 2800])
 print("smallest eigenvalue of P⁻¹ + HᵀR⁻¹H along the EKF run, its eigenvector, and yaw's own P")
 print("(at step 0 the four unmeasured directions share the eigenvalue 1/P₀ = 4, so that row's eigenvector is arbitrary):")
@@ -616,13 +618,13 @@ weaker, filter.
 
 6. **Change S̄.** On the angle + bias model of section 7 (deg and deg/h), weight the bias a hundred times less than the angle,
    $\bar S = \mathrm{diag}(1, 0.01)$. Will the a-priori limit be near the "I" row's 0.0141 or near the "angle only" row's 1? Predict,
-   then compute it with `ehf.guarantee.gamma_limits`.
+   then compute it with `ehf.studies.guarantee.gamma_limits`.
 """),
     code("""
 my_limit = None           # your prediction for the a-priori limit with S̄ = diag(1, 0.01)
 """),
     code("""
-from ehf.guarantee import gamma_limits
+from ehf.studies.guarantee import gamma_limits
 m = T.angle_bias(units="deg")
 prior, eq15 = gamma_limits(m["F"], m["H"], m["Q"], m["R"], m["P0"], 120, S_bar=np.diag([1.0, 0.01]))
 print(T.check_answer("a-priori limit with S̄ = diag(1, 0.01)", my_limit, prior, rel=0.05))

@@ -42,7 +42,9 @@ Jacobians and Hessians, which the filters evaluate at every step. It also record
     SETUP,
     code("""
 import sympy as sp
-from ehf import derivation as d, cbers2, plots
+from ehf.apps import plots
+from ehf.models import cbers2
+from ehf.models.cbers2 import derivation as d
 sp.init_printing()
 """),
     md(r"""
@@ -187,7 +189,7 @@ ax.plot(thetas, diff[:, 0], label="DSS1"); ax.plot(thetas, diff[:, 1], label="DS
 ax.axhspan(-0.05, 0.05, color="0.9", label="± DSS noise (0.05°)")
 ax.set(xlabel="pitch θ [deg]", ylabel="corrected − printed [deg]",
        title=f"Eq. 17 typo: effect on the DSS angles (sun vector at {middle['t'] / 60:.0f} min)")
-ax.legend(fontsize=8); plots.add_footer(fig, "record default · ehf.cbers2.model, dss corrected vs printed"); plt.show()
+ax.legend(fontsize=8); plots.add_footer(fig, "record default · ehf.models.cbers2.model, dss corrected vs printed"); plt.show()
 print(f"at θ = 1°: DSS1 differs by {diff[60, 0]:.4f}°, DSS2 by {diff[60, 1]:.4f}° (DSS noise 0.05°)")
 """),
     md(r"""
@@ -207,8 +209,8 @@ notebook 3 has no control for it). `tests/test_filters.py` checks that the choic
 where Eq. 15 holds throughout, the change is small:
 """),
     code("""
-from ehf.options import Options
-from ehf.pipeline import arrays, run_arrays
+from ehf.runs.options import Options
+from ehf.runs.pipeline import arrays, run_arrays
 a = arrays(record)
 runs = {G: run_arrays(a, "soehf", Options(gamma=1e-3, G=G)) for G in ("M", "I")}
 gap = np.abs(runs["M"].x - runs["I"].x).max(axis=0)
@@ -221,14 +223,14 @@ terms; notebook 0 (section 9) shows how small those are on these data, so the ch
 
 ## What the package runs
 
-Sympy writes every expression above into `ehf/_generated.py`, after common-subexpression
+Sympy writes every expression above into `ehf/models/cbers2/_generated.py`, after common-subexpression
 elimination, as plain functions that fill preallocated arrays. Importing them needs no
-sympy, and a test regenerates the file and fails on any difference. `ehf.fast` compiles the same
+sympy, and a test regenerates the file and fails on any difference. `ehf.filters.fast` compiles the same
 functions with numba for the record loop. The start of the generated discrete map:
 """),
     code("""
 import inspect
-from ehf import _generated
+from ehf.models.cbers2 import _generated
 print("\\n".join(inspect.getsource(_generated.F_derived).splitlines()[:12]))
 """),
 ]

@@ -14,11 +14,12 @@ state in deg and deg/h. It then shows what the paper could not: the true errors.
 """),
     SETUP,
     code("""
-from ehf import data, plots
-from ehf.metrics import rmse_table
-from ehf.options import Options
-from ehf.pipeline import arrays, compare, run_arrays
-from ehf.tuning import PAPER
+from ehf import data
+from ehf.apps import plots
+from ehf.runs.metrics import rmse_table
+from ehf.runs.options import Options
+from ehf.runs.pipeline import arrays, compare, run_arrays
+from ehf.models.cbers2.tuning import PAPER
 record = data.load(data.shipped("default"))
 estimates, metrics, results = compare(record)
 print(PAPER)
@@ -130,7 +131,7 @@ robust(metrics)
   error / mean P over the scored half, per state; for a consistent filter it would be about 1.
 """),
     code(CHAOTIC + """
-from ehf.cbers2 import STATE
+from ehf.models.cbers2 import STATE
 mean_P = metrics.pivot(index="filter", columns="state", values="mean_P")
 for f in ("ehf", "soehf"):
     print(f"{f.upper()} mean bias P / the EKF's:", ", ".join(

@@ -32,7 +32,7 @@ estimates approach the EKF's.
     code("""
 # NBVAL_IGNORE_OUTPUT
 # (a widget view: not comparable as text, and its readout includes wall-clock times)
-from ehf.explorer import Explorer
+from ehf.apps.explorer import Explorer
 explorer = Explorer()
 explorer.widget
 """),
@@ -72,7 +72,7 @@ explorer.gamma.value = 1e-3
 status(explorer)
 """),
     code("""
-from ehf.metrics import rmse_table
+from ehf.runs.metrics import rmse_table
 rmse_table(explorer.metrics).map(lambda v: float(f"{v:.4g}"))
 """),
     md(r"""
@@ -94,12 +94,13 @@ predicts the whole-record limit: the information the filter starts with in that 
 """),
     code("""
 import numpy as np
-from ehf import data, pipeline
-from ehf.explorer import sun_windows
-from ehf.options import Options
+from ehf import data
+from ehf.runs import pipeline
+from ehf.apps.explorer import sun_windows
+from ehf.runs.options import Options
 
-from ehf import teaching as T
-from ehf.cbers2 import OMEGA0
+from ehf.apps import teaching as T
+from ehf.models.cbers2 import OMEGA0
 record = explorer.records["default"]
 weak = T.weakest_direction(record, Options(), [0, 500, 1500, 2800])
 print("(at step 0 the four unmeasured directions share the eigenvalue 1/P₀ = 4: that eigenvector is arbitrary)")

@@ -19,14 +19,16 @@ sensor noise, the true attitude offsets and the true biases all differ. The filt
 
 **To scale this up**, set the environment variable `EHF_SCHEDULER` to a Dask scheduler's address (e.g.
 `tcp://127.0.0.1:8786`, see the README's "Campaigns on Dask"), or to `local` for a LocalCluster on this machine,
-before starting the kernel, and raise `N`. Every experiment below then runs as a campaign (`ehf.campaign`) on
+before starting the kernel, and raise `N`. Every experiment below then runs as a campaign (`ehf.studies.campaign`) on
 that cluster; unset, it runs on threads here. Both give the same numbers.
 """),
     SETUP,
     code("""
 import os
-from ehf import montecarlo as mcm, simulate as sim, teaching as T
-from ehf.options import Options
+from ehf.apps import teaching as T
+from ehf.models.cbers2 import simulate as sim
+from ehf.studies import montecarlo as mcm
+from ehf.runs.options import Options
 N = 30            # records per experiment: intervals below are 95 % bootstrap intervals
 SCHEDULER = os.environ.get("EHF_SCHEDULER")       # None: threads in this process
 """),
@@ -55,7 +57,7 @@ covers such a mixed run: the promise of Eq. 6 needs the a-priori condition at ev
 ## 2. The γ sweep up to the Eq. 15 limit (S̄ = I)
 
 The sweep finds the largest γ at which Eq. 15 holds at every step of every run and the guard runs γ at every step
-(`ehf.montecarlo.largest_feasible_gamma`): the filters as the paper wrote them, with no EKF step. Since the guard runs γ only where the
+(`ehf.studies.montecarlo.largest_feasible_gamma`): the filters as the paper wrote them, with no EKF step. Since the guard runs γ only where the
 a-priori condition $P_k^{-1} - \gamma\bar S > 0$ holds with a 10 % margin, that condition, which the promise of Eq. 6 needs (notebook 0,
 sections 2 and 3), then holds at every step as well. What still separates these runs from the theorem: it is a theorem about linear
 models and the predicted estimate, and these filters are nonlinear and report the filtered one. So the comparisons below test the

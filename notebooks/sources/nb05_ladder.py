@@ -15,21 +15,21 @@ The workbook has refuted the paper's conclusion on RMSE. Here the question is th
 practitioner would use, and judged by what an H∞ filter promises?
 
 - **EKF**: the Euler-angle extended Kalman filter of the paper's Eqs. 16–17.
-- **UKF**: an unscented Kalman filter on the same Euler-angle model (`ehf.ukf`).
+- **UKF**: an unscented Kalman filter on the same Euler-angle model (`ehf.filters.ukf`).
 - **MEKF**: the multiplicative EKF (Lefferts, Markley & Shuster 1982; Markley & Crassidis 2014), the field's standard for spacecraft
   attitude. It keeps a quaternion and a three-component attitude error, and it models the DSS and IRES with the exact geometry
-  (`ehf.mekf`). It reports the same φ, θ, ψ and ε.
+  (`ehf.filters.mekf`). It reports the same φ, θ, ψ and ε.
 - **EHF and SOEHF** (`|identity`: the paper's S̄ = I; `|attitude`: S̄ weighting the attitude errors only) at half the whole-record
-  γ limit of the scenario's first record (`ehf.pipeline.gamma_limit`), so that Eq. 15 holds.
+  γ limit of the scenario's first record (`ehf.runs.pipeline.gamma_limit`), so that Eq. 15 holds.
 
 **The records.** 30 seeded records per scenario (seeds 5000–5029), each 900 s of the orbit's sunlit pass (from 1300 s after the
 ascending node; the DSS come into view about 150 s in), scored over 450–900 s. They are short so that the notebook needs about 90 s of
-CPU time (`ehf.ladder`'s docstring). Every filter runs on every record; the UKF runs compiled, as the others do (`ehf.ukf.compiled_loop`).
+CPU time (`ehf.studies.ladder`'s docstring). Every filter runs on every record; the UKF runs compiled, as the others do (`ehf.filters.ukf.compiled_loop`).
 
 **The scenarios.** `default`; `stress` (2° initial errors, 15× the bias drift, a DSS outage, outliers, a DSS misalignment);
 `large_yaw` (30° of true yaw; every filter is told its yaw is unknown, P0's yaw σ = 30°); `slew` (a 40° yaw slew over 5 minutes, at
 500–800 s of the record, which the gyros see); and the five misspecified ones (`noise3x`, `heavy_tails`, `arw3x`, `bias_ramp`,
-`misaligned`: `ehf.simulate.MISSPECIFIED`).
+`misaligned`: `ehf.models.cbers2.simulate.MISSPECIFIED`).
 
 **The scores.**
 - RMSE and maximum error against truth, per block (attitude in deg, biases in deg/h).
@@ -40,8 +40,10 @@ CPU time (`ehf.ladder`'s docstring). Every filter runs on every record; the UKF 
 """),
     SETUP,
     code("""
-from ehf import ladder as L, metrics, plots
-from ehf.options import Options
+from ehf.apps import plots
+from ehf.runs import metrics
+from ehf.studies import ladder as L
+from ehf.runs.options import Options
 N = 30
 lad = L.run(n_runs=N)
 runs = lad.runs.groupby(["scenario", "variant"], sort=False).size().unstack("variant")
@@ -76,7 +78,7 @@ view(attitude)["median"]     # attitude RMSE, deg (RMS over phi, theta, psi)
 """),
     code("""
 fig = L.figure_errors(attitude, title="attitude RMSE", unit="deg")
-plots.add_footer(fig, f"ehf.ladder: {N} records per scenario, {L.DURATION:.0f} s each, scored over the second half")
+plots.add_footer(fig, f"ehf.studies.ladder: {N} records per scenario, {L.DURATION:.0f} s each, scored over the second half")
 """),
     md(r"""
 **What to notice:** in each scenario the seven rungs sit at the same RMSE (the rows are offset vertically so that each marker shows),
@@ -97,7 +99,7 @@ view(worst)["median"]        # largest attitude error in the scored window, deg 
 """),
     code("""
 fig = L.figure_errors(worst, title="largest attitude error", unit="deg")
-plots.add_footer(fig, f"ehf.ladder: {N} records per scenario, {L.DURATION:.0f} s each, scored over the second half")
+plots.add_footer(fig, f"ehf.studies.ladder: {N} records per scenario, {L.DURATION:.0f} s each, scored over the second half")
 """),
     md(r"""
 **What to notice:** the largest errors tell the same story as the RMSE. Robustness to a worst case, which is what γ is meant to buy,
@@ -107,7 +109,7 @@ MEKF's largest errors differ, by orders of magnitude where the attitude is not s
     md(r"""
 ## 2. Is each filter's P honest? NEES against its χ² band
 
-At each step, the NEES is averaged over the runs, and its 95 % band is that of the mean of that many χ² values (`ehf.metrics`). The
+At each step, the NEES is averaged over the runs, and its 95 % band is that of the mean of that many χ² values (`ehf.runs.metrics`). The
 table gives the time mean of that average and the share of steps inside the band. The engines record the diagonal of P, so the
 6-state NEES is the sum of the per-state ratios: its mean is still 6 for an honest P, but its band is approximate. For the H∞ filters
 P is a bound-shaping matrix, not a covariance; the question is whether it describes their errors anyway.
@@ -120,7 +122,7 @@ table.reindex(index=runs.index, columns=runs.columns).map(lambda v: f"{v:.3g}")
 """),
     code("""
 fig = L.figure_nees(nees, "all")
-plots.add_footer(fig, f"ehf.ladder: {N} records per scenario; NEES from the diagonal of P")
+plots.add_footer(fig, f"ehf.studies.ladder: {N} records per scenario; NEES from the diagonal of P")
 """),
     md(r"""
 **What to notice:** where a rung's marker lies in the grey band its P describes its errors. Every rung is in the band on the default,
@@ -150,7 +152,7 @@ energy[energy.scenario.isin(["default", "stress", "large_yaw", "slew"])].drop(co
 """),
     code("""
 fig = L.figure_energy(L.energy_table(lad))
-plots.add_footer(fig, f"ehf.ladder: {N} records per scenario, J of the predicted estimates over each whole record")
+plots.add_footer(fig, f"ehf.studies.ladder: {N} records per scenario, J of the predicted estimates over each whole record")
 """),
     md(r"""
 **What to notice:** every marker lies orders of magnitude below the dashed line J = 1/γ. The EHF's markers (red) are hidden under the
@@ -166,7 +168,7 @@ magnitude above anything these records reach, and it says nothing about them. Th
 An H∞ filter bounds the worst case of J, not its value on a given record, and on records with near-Gaussian noise the Kalman filter is
 expected to have the lower realised J: notebook 0's first figure shows it on a scalar model, where the H∞ filters' J under Gaussian
 noise is above the Kalman filter's at every γ. A worst-case test would need the worst disturbance, which only a linear model lets us
-compute (`ehf.guarantee`).
+compute (`ehf.studies.guarantee`).
 """),
     md("## 4. Cost per step"),
     code(WALL_CLOCK + """
@@ -188,7 +190,7 @@ pd.concat(sweeps, names=["scenario"]).droplevel(1).set_index("rung", append=True
 """),
     code("""
 fig = L.figure_q_sweep(sweeps["arw3x"], title="arw3x:")
-plots.add_footer(fig, f"ehf.ladder.q_sweep: {N} records, medians over runs")
+plots.add_footer(fig, f"ehf.studies.ladder.q_sweep: {N} records, medians over runs")
 """),
     code("""
 for name, sweep in sweeps.items():

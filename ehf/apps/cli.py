@@ -1,0 +1,521 @@
+"""Command line: ``python -m ehf compare`` (the main job), ``simulate``, ``explore`` (the
+explorer as a web page) and ``campaign`` (Monte Carlo campaigns on Dask)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+import sys
+import time
+from pathlib import Path
+
+from ehf.filters import registry
+from ehf.runs import options as opt
+from ehf.runs.options import Options
+
+#: The defaults the command line shows and uses: those of :class:`ehf.runs.options.Options`.
+DEFAULTS = Options()
+
+EPILOG = """Units: attitude in deg, gyro biases in deg/h, throughout (P0, Q, R, gamma).
+gamma's meaning depends on these units: Eq. 15 compares gamma*S_bar with P^-1."""
+COMPARE_EPILOG = EPILOG + """
+
+Exit status: 0 when every filter ran to the end; 3 when some filter stopped (it diverged,
+or Eq. 15 failed under --infeasible raise): its rows up to that step are kept, the other
+filters ran to the end, and metrics.csv says why (status, stopped_step, stopped_t);
+1 for an input, file or parameter error (one line; --debug shows the traceback)."""
+#: Exit status of compare when some filter stopped before the end of the record.
+EXIT_STOPPED = 3
+#: ``simulate`` refuses records of more rows than this unless --force (about 6 days at
+#: 2 Hz; a record needs about 1 kB of memory per row while it is made).
+MAX_SIMULATED_ROWS = 1_000_000
+
+
+class _Help(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Defaults shown where there is one (not "default: None"); epilogs kept as written."""
+
+    def _get_help_string(self, action):
+        if action.default is None or action.default is argparse.SUPPRESS or \
+                action.default is False:
+            return action.help
+        return super()._get_help_string(action)
+
+
+def _floats(text, n, name):
+    try:
+        parts = [float(v) for v in text.replace(",", " ").split()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{name} needs {n} numbers, got {text!r}") from None
+    if len(parts) != n:
+        raise argparse.ArgumentTypeError(f"{name} needs {n} numbers, got {len(parts)}")
+    return parts
+
+
+def _gamma(text):
+    if text == "max":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a number or 'max', got {text!r}") from None
+
+
+def _gate(text):
+    if text == "off":
+        return math.inf
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a number of standard deviations or 'off', "
+                                         f"got {text!r}") from None
+
+
+def _parser(prog="python -m ehf"):
+    p = argparse.ArgumentParser(prog=prog, description=__doc__, epilog=EPILOG,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--debug", action="store_true",
+                   help="show the traceback of an error instead of its one-line message")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    c = sub.add_parser("compare", epilog=COMPARE_EPILOG, formatter_class=_Help,
+                       help="run EKF, EHF and SOEHF side by side on a record",
+                       description="Run EKF, EHF and SOEHF on a CBERS-2 record with the paper's "
+                                   "parameters (each can be overridden) and write "
+                                   "estimates.csv, metrics.csv, run.json and the figures to "
+                                   "--out, whole or not at all.")
+    c.add_argument("data", nargs="?", default=None,
+                   help="record CSV of the ehf.data schema, or 'default'/'stress' for a shipped "
+                        "record (default: the shipped one-orbit record)")
+    c.add_argument("--out", default="out",
+                   help="output folder: created if absent, replaced whole if it holds an earlier "
+                        "ehf output (its run.json); anything else is refused unless --force")
+    c.add_argument("--force", action="store_true",
+                   help="replace --out even if it is not an earlier ehf output")
+    c.add_argument("--filters", default=",".join(registry.PAPER),
+                   help=f"comma-separated subset of {', '.join(registry.NAMES)}, each once")
+    d = DEFAULTS
+    c.add_argument("--gamma", type=_gamma, default=d.gamma,
+                   help="performance parameter of Eqs. 6 and 15 (deg, deg/h units), or 'max': "
+                        "the largest gamma for which Eq. 15 holds at every step of every chosen "
+                        "H-infinity filter's whole run (ehf.gamma_limit, to 1 %%)"),
+    c.add_argument("--eta", type=float, default=d.eta,
+                   help="forgetting factor of Eq. 14, 0 < eta <= 1 (SOEHF)")
+    c.add_argument("--xi", type=float, default=d.xi,
+                   help="regularisation of Eq. 13, > 0 (SOEHF)")
+    c.add_argument("--lambda0", type=float, default=d.lambda0,
+                   help="initial Lagrange multiplier, every component (SOEHF)")
+    c.add_argument("--x0", type=lambda s: _floats(s, 6, "--x0"), default=d.x0,
+                   help="initial estimate: phi theta psi (deg) eps_x eps_y eps_z (deg/h), "
+                        "comma-separated; negative values work too (--x0 -1,0,0,5,4,2)")
+    c.add_argument("--S-bar", dest="S_bar", default=d.S_bar,
+                   help="error weight of Eq. 15: 'identity' (paper), 'attitude' "
+                        "(diag 1 1 1 0 0 0), 'si' (identity on errors in rad and rad/s) "
+                        "or six diagonal values")
+    c.add_argument("--G", choices=opt.G_CHOICES, default=d.G,
+                   help="G_k of Eq. 13, undefined in the paper: M_k or identity")
+    c.add_argument("--infeasible", choices=opt.POLICIES, default=d.infeasible,
+                   help="Eq. 15 policy: where it fails, run the step with margin*gamma_max "
+                        "(bound), stop (raise) or run an EKF step (ekf); or run an EKF step "
+                        "wherever the a-priori condition lacks a margin (guard)")
+    c.add_argument("--margin", type=float, default=d.margin,
+                   help="fraction of the step's largest feasible gamma used by 'bound'")
+    c.add_argument("--kinematics", choices=opt.KINEMATICS, default=d.kinematics,
+                   help="Eq. 16 from the 3-2-1 kinematics, or as printed in the paper")
+    c.add_argument("--dss", choices=opt.DSS_FORMS, default=d.dss,
+                   help="Eq. 17 sun vector: first-order rotation, or as printed")
+    c.add_argument("--gate", type=_gate, default=d.gate,
+                   help="innovation gate: reject a measurement whose residual exceeds this many "
+                        "predicted standard deviations, sqrt(H P H^T + R); 'off' for none")
+    c.add_argument("--impossible", choices=("raise", "missing"), default="raise",
+                   help="physically impossible values in the record (angles beyond +-180 deg): "
+                        "stop with their line, or treat them as missing and count them")
+    c.add_argument("--engine", choices=opt.ENGINES, default="auto",
+                   help="numba (compiled), numpy (the generic reference filters), or auto: "
+                        "numba when installed")
+    c.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    c.add_argument("--quiet", action="store_true", help="no progress output")
+
+    from ehf.models.cbers2.simulate import SCENARIOS
+    s = sub.add_parser("simulate", formatter_class=_Help,
+                       help="simulate a CBERS-2-like record with ground truth",
+                       description="Simulate a record (see ehf.models.cbers2.simulate and data/README.md).")
+    s.add_argument("--scenario", choices=tuple(SCENARIOS), default="default",
+                   help="the shipped default or stress record's settings, or one where the "
+                        "filters' assumptions are wrong (ehf.models.cbers2.simulate.MISSPECIFIED)")
+    s.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
+    s.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's)")
+    s.add_argument("--dt", type=float, default=None,
+                   help="sample interval, s (default: the scenario's)")
+    s.add_argument("--out", required=True, help="CSV file to write (replaced whole)")
+    s.add_argument("--force", action="store_true",
+                   help=f"allow records of more than {MAX_SIMULATED_ROWS:,} rows")
+    _campaign_parser(sub, SCENARIOS)
+
+    e = sub.add_parser("explore", formatter_class=_Help,
+                       help="serve the gamma/eta/xi explorer as a web page (127.0.0.1 only)",
+                       description="Serve the explorer (ehf.apps.explorer) as a web page with Voilà, "
+                                   "without JupyterLab, on 127.0.0.1 with a token; open the "
+                                   "printed address in a browser. Ctrl-C stops it (exit 0).")
+    e.add_argument("--port", type=int, default=0, help="port to listen on (0: a free one)")
+    e.add_argument("--token", default=None,
+                   help="the token the page asks for (default: a new random one)")
+    e.add_argument("--startup-seconds", type=float, default=60.0,
+                   help="how long to wait for the server to come up before giving up")
+    return p
+
+
+CAMPAIGN_EPILOG = """Every run (configuration x seed; a configuration is a scenario, filter and set of
+options) goes into --store as it finishes: one row per run, filter and state, with its
+status (ok, diverged, failed with the error). Running the same command again skips every
+run already stored and completes the rest, so a campaign killed at any point resumes with
+the same command, having lost only the runs in flight. Without --scheduler a local Dask
+cluster (one worker process per core, on 127.0.0.1 only) is started and stopped.
+
+A --spec TOML file may give any of: store, scenario, filters, gamma, S_bar, infeasible,
+seeds ("A:B" or N), duration, workers, scheduler, engine, and an [options] table of
+ehf.runs.options.Options fields (eta, xi, gate, ...); command-line values override it.
+
+Exit status: 0 when every run of the campaign is stored and ran to the end; 3 when some
+run diverged or failed (stored with its reason); 1 for an input, store or connection
+error; 130 when interrupted (every finished run is stored: run again to resume)."""
+#: The keys a campaign's --spec file may hold (the command-line names, and [options]).
+SPEC_KEYS = ("store", "scenario", "filters", "gamma", "S_bar", "infeasible", "seeds",
+             "duration", "workers", "scheduler", "engine", "options")
+
+
+def _campaign_parser(sub, scenarios):
+    k = sub.add_parser("campaign", epilog=CAMPAIGN_EPILOG, formatter_class=_Help,
+                       help="a resumable Monte Carlo campaign on Dask, into a Parquet store",
+                       description="Run scenarios x filters x gamma x S_bar x seeds of simulated "
+                                   "records on a Dask cluster and store every run's metrics "
+                                   "(ehf.studies.campaign); print a summary per configuration.")
+    k.add_argument("--store", help="result store folder (created if absent; an existing one "
+                                   "is resumed)")
+    k.add_argument("--spec", help="TOML file with the campaign (see below)")
+    k.add_argument("--scenario", nargs="+", metavar="NAME",
+                   help=f"scenarios, of {', '.join(scenarios)} (default: default)")
+    k.add_argument("--filters", help=f"comma-separated subset of {', '.join(registry.NAMES)} "
+                                     f"(default: {','.join(registry.PAPER)})")
+    k.add_argument("--gamma", nargs="+", type=float, metavar="G",
+                   help=f"gamma values (default: {DEFAULTS.gamma:.6g})")
+    k.add_argument("--S-bar", dest="S_bar", nargs="+", metavar="NAME",
+                   help=f"S_bar choices: {', '.join(opt.S_BAR)} or six comma-separated "
+                        f"diagonal values (default: {DEFAULTS.S_bar})")
+    k.add_argument("--infeasible", nargs="+", choices=opt.POLICIES, metavar="POLICY",
+                   help=f"Eq. 15 policies, of {', '.join(opt.POLICIES)} "
+                        f"(default: {DEFAULTS.infeasible})")
+    k.add_argument("--seeds", help="N for seeds 0..N-1, or A:B for A..B-1 (default: 10)")
+    k.add_argument("--duration", type=float, help="record length, s (default: the scenario's)")
+    k.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
+    k.add_argument("--scheduler", metavar="ADDRESS",
+                   help="use a running Dask scheduler, e.g. tcp://127.0.0.1:8786, instead of "
+                        "starting a local cluster")
+    k.add_argument("--engine", choices=opt.ENGINES, help="as for compare (default: auto)")
+    k.add_argument("--compact", action="store_true",
+                   help="merge the store's parts into one file at the end")
+    k.add_argument("--quiet", action="store_true", help="no progress output")
+
+
+def _s_bar(text):
+    if text in opt.S_BAR:
+        return text
+    try:
+        return _floats(text, 6, "--S-bar")
+    except argparse.ArgumentTypeError as exc:
+        raise ValueError(f"--S-bar: {exc}") from None
+
+
+class _Progress:
+    """Progress on stderr: one updating line on a terminal, plain lines otherwise."""
+
+    def __init__(self, quiet, filters):
+        self.quiet = quiet
+        self.tty = sys.stderr.isatty()
+        self.done = {name: -1 for name in filters}
+
+    def say(self, text):
+        if not self.quiet:
+            print(text, file=sys.stderr, flush=True)
+
+    def __call__(self, name, k, n):
+        if self.quiet:
+            return
+        percent = 100 * k // max(n, 1)
+        if self.tty:
+            self.done[name] = percent
+            line = "  ".join(f"{f} {max(p, 0):3d}%" for f, p in self.done.items())
+            end = "\n" if all(p == 100 for p in self.done.values()) else ""
+            print(f"\r  {line}", end=end, file=sys.stderr, flush=True)
+        elif percent // 25 > self.done[name] // 25 or (percent == 100 and self.done[name] < 100):
+            self.done[name] = percent
+            print(f"  {name} {percent}%", file=sys.stderr, flush=True)
+
+
+def _compile_notice(engine, progress):
+    if engine != "numba":
+        return
+    from ehf.filters import fast
+    if not fast.compiled_before():
+        progress.say("compiling the filters for this machine (first use only, about 25 s)")
+
+
+def compare(args):
+    from ehf import data
+    from ehf.apps import outputs
+    from ehf.runs import pipeline
+    from ehf.core.recursion import FilterError
+
+    source = args.data or "default"
+    path = data.shipped(source) if source in data.RECORDS else Path(source)
+    filters = registry.check(f.strip() for f in args.filters.split(",") if f.strip())
+    options = Options(gamma=args.gamma, eta=args.eta,
+                      xi=args.xi, lambda0=args.lambda0,
+                      x0=args.x0, S_bar=_s_bar(args.S_bar), G=args.G,
+                      infeasible=args.infeasible, margin=args.margin,
+                      kinematics=args.kinematics, dss=args.dss, gate=args.gate)
+    engine = pipeline.resolve_engine(args.engine)
+    # Checked before the run; nothing is created until the results are written.
+    out = outputs.OutputDir(args.out, force=args.force)
+    record = data.load(path, impossible=args.impossible)
+    progress = _Progress(args.quiet, filters)
+    progress.say(f"{path}: {len(record)} samples over "
+                 f"{record['t'].iloc[-1] - record['t'].iloc[0]:.0f} s")
+    _compile_notice(engine, progress)
+    start = time.perf_counter()
+    try:
+        estimates, metrics, _ = pipeline.compare(record, filters, options, engine=engine,
+                                                 progress=progress)
+    except FilterError as exc:
+        raise ValueError(str(exc)) from None
+    if options.gamma == opt.GAMMA_MAX:
+        hinf = [f for f in filters if registry.is_hinf(f)]
+        limit = float(metrics.loc[metrics["filter"].isin(hinf), "gamma"].max()) if hinf else 0.0
+        options = options.replace(gamma=limit)
+        print(f"gamma = max: {limit:.6g}, the largest gamma for which Eq. 15 held at every "
+              f"step of the whole run ({', '.join(hinf) or 'no H-infinity filter'})")
+    first = metrics.drop_duplicates("filter").set_index("filter")
+    stopped = first.query("status != 'ok'")
+    for message in stopped["message"]:
+        print(f"warning: {message}; its rows up to that step are kept", file=sys.stderr)
+    status = {f: {"status": r.status, "stopped_step": int(r.stopped_step),
+                  "stopped_t": None if r.status == "ok" else float(r.stopped_t),
+                  "rejected": int(r.rejected)} for f, r in first.iterrows()}
+    progress.say(f"writing {out.out}")
+    with out:
+        outputs.write_csv(data.format_frame_for_csv(estimates), out.path("estimates.csv"),
+                          float_format=data.FLOAT_FORMAT)
+        outputs.write_csv(metrics, out.path("metrics.csv"), float_format="%.6g")
+        if not args.no_figures:
+            from ehf.apps import plots
+            progress.say("drawing the figures")
+            footer = plots.provenance(record=path.name, options=options, engine=engine)
+            plots.save_all(estimates, record, out.staging, footer=footer)
+        out.describe(record=path, rows=len(record), options=options.as_dict(), engine=engine,
+                     status=status)
+    progress.say(f"done in {time.perf_counter() - start:.1f} s")
+    print(_summary(metrics, record))
+    for p in out.written:
+        print(f"wrote {p}")
+    return EXIT_STOPPED if len(stopped) else 0
+
+
+def _summary(metrics, record=None):
+    """The text the main job prints: the RMSE table and what the reader must know about it."""
+    from ehf import data
+    from ehf.core import recursion
+
+    notes = []
+    first = metrics.drop_duplicates("filter").set_index("filter")
+    if record is not None and data.too_short(record):
+        return (f"the record has {len(record)} samples, too few for the metrics (at least "
+                f"{data.MIN_SAMPLES}: the scored window is the second half); estimates written")
+    if "gaps" in first and first["gaps"].iloc[0]:
+        notes.append(f"{int(first['gaps'].iloc[0])} gap(s) in the record, the longest "
+                     f"{first['longest_gap'].iloc[0]:.4g} s: bridged in sub-steps no longer than "
+                     f"the median interval")
+    if "rejected" in first and first["rejected"].any():
+        counts = ", ".join(f"{f} {int(n)}" for f, n in first["rejected"].items())
+        notes.append(f"innovation gate ({recursion.GATE:g} sigma unless --gate) rejected "
+                     f"measurements: {counts}")
+    impossible = getattr(record, "attrs", {}).get("impossible", {}) if record is not None else {}
+    if any(impossible.values()):
+        notes.append("impossible values treated as missing: " +
+                     ", ".join(f"{c} {n}" for c, n in impossible.items() if n))
+    if "rmse" in metrics:
+        from ehf.runs.metrics import rmse_table
+        table = rmse_table(metrics)
+        feas = first["feasible_share"]
+        table["feasible"] = feas
+        table["nominal"] = first["nominal_share"]
+        w = metrics.iloc[0]
+        head = (f"RMSE against truth, t in [{w.t_from:.0f}, {w.t_to:.0f}] s "
+                f"(deg for angles, deg/h for biases); share of steps where Eq. 15 held "
+                f"('feasible') and\nwhere the filter ran its own gamma ('nominal'; the others "
+                f"were bounded or EKF steps, see --infeasible)")
+        text = head + "\n" + table.to_string(float_format=lambda v: f"{v:.4g}")
+        if (feas < 1).any():
+            notes.append("Eq. 15 failed at some steps: see --infeasible for what those steps did.\n"
+                         "In deg and deg/h units the paper's gamma = 1/3 is far above what Eq. 15 "
+                         "allows; try a smaller --gamma,\n--S-bar attitude, or --S-bar si (gamma "
+                         "applied to errors in rad and rad/s).")
+    else:
+        text = "innovation statistics (no truth in the record)\n" + \
+            metrics.drop(columns=["message"]).to_string(index=False)
+    return "\n".join([text] + notes)
+
+
+def simulate(args):
+    from ehf import data
+    from ehf.models.cbers2 import simulate as sim
+    sc = sim.SCENARIOS[args.scenario]
+    changes = {k: v for k, v in (("seed", args.seed), ("duration", args.duration), ("dt", args.dt))
+               if v is not None}
+    out = Path(args.out)
+    if out.is_dir():
+        raise ValueError(f"{out}: is a directory; --out names the CSV file to write")
+    duration = changes.get("duration", sc.duration)
+    dt = changes.get("dt", sc.dt)
+    if dt > 0 and duration / dt + 1 > MAX_SIMULATED_ROWS and not args.force:
+        raise ValueError(f"--duration {duration:g} s at --dt {dt:g} s makes "
+                         f"{duration / dt + 1:,.0f} rows, more than {MAX_SIMULATED_ROWS:,}; "
+                         f"use --force if you mean it")
+    path = data.save(sim.simulate(sc, **changes), out)
+    print(f"wrote {path}")
+    return 0
+
+
+def _spec(path):
+    import tomllib
+    try:
+        with open(path, "rb") as fh:
+            spec = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not a valid TOML file ({exc})") from None
+    unknown = sorted(set(spec) - set(SPEC_KEYS))
+    if unknown:
+        raise ValueError(f"{path}: unknown keys {unknown}; a spec may hold {', '.join(SPEC_KEYS)}")
+    return spec
+
+
+def _listed(value):
+    return None if value is None else list(value) if isinstance(value, (list, tuple)) else [value]
+
+
+def campaign(args):
+    try:
+        from ehf.studies import campaign as cmp
+    except ImportError as exc:
+        raise ImportError(f"campaigns need dask, distributed and pyarrow "
+                          f"(pip install -r environment.txt): {exc}") from None
+
+    spec = _spec(args.spec) if args.spec else {}
+
+    def given(name):
+        value = getattr(args, name)
+        return spec.get(name) if value is None else value
+
+    store = given("store")
+    if store is None:
+        raise ValueError("campaign needs --store DIR (or store in --spec)")
+    filters = given("filters") or ",".join(registry.PAPER)
+    if isinstance(filters, str):
+        filters = [f.strip() for f in filters.split(",") if f.strip()]
+    seeds = given("seeds")
+    seeds = cmp.parse_seeds(str(10 if seeds is None else seeds)) if not isinstance(seeds, list) \
+        else tuple(seeds)
+    try:
+        options = Options(**spec.get("options", {}))
+    except TypeError as exc:
+        raise ValueError(f"{args.spec}: [options]: {exc}") from None
+    gammas, S_bars, policies = (_listed(given(k)) for k in ("gamma", "S_bar", "infeasible"))
+    spec_ = cmp.Campaign(
+        scenarios=tuple(_listed(given("scenario")) or ["default"]), filters=tuple(filters),
+        seeds=seeds, gammas=None if gammas is None else tuple(float(g) for g in gammas),
+        S_bars=None if S_bars is None else
+        tuple(v if isinstance(v, list) else _s_bar(str(v)) for v in S_bars),
+        duration=given("duration"), options=options, engine=given("engine") or "auto",
+        grid=(("infeasible", tuple(policies)),) if policies else ())
+    from ehf.studies.store import Store
+    store = Store(store)
+    quiet = args.quiet
+    tasks = spec_.tasks()
+    if not quiet:
+        workers = given("workers")
+        where = given("scheduler") or (f"a local cluster of {workers} worker(s)" if workers
+                                       else "a local cluster, one worker per core")
+        print(f"campaign: {sum(len(t.filters) for t in tasks)} runs ({len(spec_.seeds)} seeds x "
+              f"{len(tasks) // len(spec_.seeds)} scenario and option sets x {len(spec_.filters)} "
+              f"filters) "
+              f"into {store.path}, on {where}", file=sys.stderr, flush=True)
+    _compile_notice(spec_.engine, _Progress(quiet, ()))
+    report = cmp.run_campaign(spec_, store, scheduler=given("scheduler"),
+                              workers=given("workers"),
+                              progress=None if quiet else cmp.print_progress)
+    if not quiet and sys.stderr.isatty():
+        print(file=sys.stderr)
+    if args.compact:
+        store.compact()
+    rows = cmp.stored_rows(spec_, store)
+    table = cmp.summary(rows)
+    print("runs per configuration and mean RMSE over the runs that finished (deg, deg/h):")
+    print(table.to_string(float_format=lambda v: f"{v:.4g}"))
+    if report.workers:
+        print(f"{report.progress.done} runs in {report.wall_s:.1f} s on {report.workers} "
+              f"worker(s); kernel time {report.kernel_s:.1f} s, wall / (kernel / workers) = "
+              f"{report.overhead:.2f}")
+    bad = table["diverged"].sum() + table["failed"].sum()
+    return EXIT_STOPPED if bad else 0
+
+
+def explore(args):
+    from ehf.apps import served
+    try:
+        return served.explore(args.port, args.token, args.startup_seconds)
+    except served.ServerError as exc:
+        raise OSError(str(exc)) from None
+
+
+_NEGATIVE = re.compile(r"^-[\d.]")
+
+
+def _join_negative_values(argv):
+    """``--x0 -1,0,...`` as ``--x0=-1,0,...``: argparse reads a leading '-' as an option."""
+    argv = list(argv)
+    out = []
+    i = 0
+    while i < len(argv):
+        if argv[i] in ("--x0", "--S-bar") and i + 1 < len(argv) and _NEGATIVE.match(argv[i + 1]):
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
+
+def main(argv=None):
+    prog = "python -m ehf" if sys.argv[0].endswith("__main__.py") else "ehf"
+    argv = _join_negative_values(sys.argv[1:] if argv is None else argv)
+    args = _parser(prog).parse_args(argv)
+    try:
+        return {"compare": compare, "simulate": simulate, "explore": explore,
+                "campaign": campaign}[args.command](args)
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        # OutputDir removed what it was staging: --out holds the earlier output, or this
+        # run's complete one if the interrupt came after the swap. A campaign's store
+        # holds every run that finished.
+        print("interrupted: " + ("the store holds every finished run; run the same command "
+                                 "again to resume" if args.command == "campaign" else
+                                 "--out holds the earlier output or this run's complete one, "
+                                 "never a mix"), file=sys.stderr)
+        return 130
+    except (ValueError, OSError, ImportError) as exc:
+        # Input, file-system and parameter mistakes (RecordError and OutputError are
+        # ValueErrors): one line, no traceback unless asked for.
+        if args.debug:
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        return 1

@@ -1,0 +1,299 @@
+"""Figures: the analogues of the paper's Figures 2-6, and true errors with 3-sigma bands.
+
+Every function takes the ``estimates`` frame of :func:`ehf.runs.pipeline.compare` (filters
+stacked, columns of ``estimates.csv``), optionally the record for the truth, and returns
+a matplotlib Figure. One colour per filter throughout.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ehf.filters import registry
+from ehf.models.cbers2 import DSS1_BORESIGHT, DSS2_BORESIGHT, STATE, SYMBOLS, UNITS
+
+#: Each filter's colour, label, short name (in panel notes, where the legend has already
+#: said what they are) and line style, and the truth's: from :mod:`ehf.filters.registry`.
+COLORS, LABELS, SHORT, STYLES = (registry.colors(), registry.labels(), registry.short_names(),
+                                 registry.styles())
+AXES = (("phi", "eps_x", "roll", "x"), ("theta", "eps_y", "pitch", "y"),
+        ("psi", "eps_z", "yaw", "z"))
+
+
+#: How far beyond the reference's range a panel's y-limits reach (as a share of it).
+PAD = 0.6
+
+
+def _figure(nrows, ncols, **kw):
+    import matplotlib.pyplot as plt
+    return plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 2.6 * nrows), squeeze=False,
+                        constrained_layout=True, **kw)
+
+
+def _minutes(t, t0):
+    return (np.asarray(t, dtype=float) - t0) / 60.0
+
+
+def _groups(estimates):
+    return [(name, g) for name, g in estimates.groupby("filter", sort=False)]
+
+
+def robust_range(reference, floor):
+    """(low, high) around the values that set the scale: their 0.5-99.5 % range, padded by
+    :data:`PAD` of it and by at least ``floor``."""
+    values = np.concatenate([np.asarray(v, dtype=float).ravel() for v in reference])
+    values = values[np.isfinite(values)]
+    if not values.size:
+        return -floor, floor
+    lo, hi = np.percentile(values, [0.5, 99.5])
+    pad = max(PAD * (hi - lo), floor)
+    return lo - pad, hi + pad
+
+
+def _limit(ax, lo, hi, unit, curves):
+    """Fix the y-limits and say, in the panel, which curves run off them and how far."""
+    ax.set_ylim(lo, hi)
+    notes = offscale_notes(lo, hi, unit, curves)
+    if notes:
+        ax.text(0.01, 0.02, "\n".join(notes), transform=ax.transAxes, fontsize=7,
+                color="0.25", va="bottom", ha="left",
+                bbox=dict(facecolor="white", alpha=0.7, lw=0, pad=1.5))
+    return notes
+
+
+def offscale_notes(lo, hi, unit, curves):
+    """One note per value at which curves leave ``[lo, hi]``: "SOEHF off scale: up to 4e+03
+    deg/h"; curves that leave it at the same value (to 3 digits) share a note.
+
+    Parameters
+    ----------
+    lo, hi : float
+    unit : str
+    curves : iterable of (filter name, values)
+    """
+    worst = {}
+    for name, values in curves:
+        values = np.asarray(values, dtype=float)
+        values = values[np.isfinite(values)]
+        if values.size and (values.max() > hi or values.min() < lo):
+            worst.setdefault(f"{values[np.argmax(np.abs(values))]:.3g}", []).append(SHORT[name])
+    return [f"{', '.join(names)} off scale: up to {value} {unit}"
+            for value, names in worst.items()]
+
+
+def _reference(estimates):
+    """The filters that set a figure's scale: the EKF when it ran, else every filter."""
+    names = [n for n, _ in _groups(estimates)]
+    return ["ekf"] if "ekf" in names else names
+
+
+def estimates_by_axis(estimates, record=None, axis=0):
+    """Paper Figures 2-4: one axis' angle (left) and gyro bias (right), all filters and truth.
+
+    The y-limits come from the truth and the reference filter (the EKF), so that a filter
+    far off does not flatten the others; what runs off scale is named in the panel.
+    """
+    angle, bias, word, letter = AXES[axis]
+    fig, ax = _figure(1, 2)
+    t0 = float(estimates["t"].min())
+    has_truth = record is not None and f"{angle}_true" in record
+    reference = _reference(estimates)
+    for a, col in zip(ax[0], (angle, bias)):
+        scale, curves = [], []
+        for name, g in _groups(estimates):
+            a.plot(_minutes(g["t"], t0), g[col], color=COLORS[name], label=LABELS[name],
+                   **STYLES[name])
+            curves.append((name, g[col]))
+            if name in reference:
+                scale.append(g[col])
+        if has_truth:
+            a.plot(_minutes(record["t"], t0), record[f"{col}_true"], color=COLORS["truth"],
+                   label=LABELS["truth"], **STYLES["truth"])
+            scale.append(record[f"{col}_true"])
+        floor = 0.05 if col == angle else 0.2
+        _limit(a, *robust_range(scale, floor), UNITS[col], curves)
+    ax[0, 0].set(title=f"{word} angle", ylabel=f"{SYMBOLS[angle]} [deg]", xlabel="time [min]")
+    ax[0, 1].set(title=f"gyro bias about {letter}", ylabel=f"{SYMBOLS[bias]} [deg/h]",
+                 xlabel="time [min]")
+    ax[0, 1].legend(fontsize=8, loc="upper right")
+    return fig
+
+
+def P_diagonal(estimates, states=("phi", "theta", "psi")):
+    """Paper Figures 5 (attitude) and 6 (biases): diagonal of P, log scale."""
+    fig, ax = _figure(1, len(states))
+    t0 = float(estimates["t"].min())
+    for a, col in zip(ax[0], states):
+        for name, g in _groups(estimates):
+            a.semilogy(_minutes(g["t"], t0), g[f"P_{col}"], color=COLORS[name],
+                       label=LABELS[name], **STYLES[name])
+        unit = UNITS[col]
+        a.set(title=f"P of {SYMBOLS[col]}", ylabel=f"[({unit})$^2$]", xlabel="time [min]")
+    ax[0, -1].legend(fontsize=8)
+    return fig
+
+
+def true_errors(estimates, record, states=STATE, clip=None):
+    """What the paper could not show: estimate minus truth, with the +-3 sqrt(P) band.
+
+    The y range of each panel comes from the reference filter's errors and band (the EKF),
+    so a diverging filter does not flatten the others, and what runs off scale is named
+    in the panel; ``clip`` (state -> half-range) fixes it instead.
+    """
+    from matplotlib.patches import Patch
+
+    fig, ax = _figure(2, 3, sharex=True)
+    t0 = float(estimates["t"].min())
+    t_true = record["t"].to_numpy(dtype=float)
+    reference = _reference(estimates)
+    for a, col in zip(ax.flat, states):
+        scale, curves = [], []
+        for name, g in _groups(estimates):
+            t = g["t"].to_numpy(dtype=float)
+            err = g[col].to_numpy() - np.interp(t, t_true, record[f"{col}_true"])
+            band = 3 * np.sqrt(g[f"P_{col}"].to_numpy())
+            m = _minutes(t, t0)
+            a.plot(m, err, color=COLORS[name], label=LABELS[name],
+                   **dict(STYLES[name], lw=0.8))
+            a.fill_between(m, -band, band, color=COLORS[name], alpha=0.12, lw=0)
+            curves.append((name, err))
+            if name in reference:
+                half = t >= t[0] + 0.5 * (t[-1] - t[0])     # after the initial transient
+                scale += [err[half], band[half], -band[half]]
+        a.axhline(0, color="grey", lw=0.5)
+        if clip and col in clip:
+            lo, hi = -clip[col], clip[col]
+        else:
+            lo, hi = robust_range(scale, 1e-3)
+            lim = max(abs(lo), abs(hi))
+            lo, hi = -lim, lim
+        _limit(a, lo, hi, UNITS[col], curves)
+        a.set(title=f"error of {SYMBOLS[col]}", ylabel=f"[{UNITS[col]}]")
+    for a in ax[1]:
+        a.set_xlabel("time [min]")
+    handles, labels = ax[0, 2].get_legend_handles_labels()
+    bands = [Patch(color=COLORS[n], alpha=0.25, label=f"±3√P {LABELS[n]}")
+             for n, _ in _groups(estimates)]
+    ax[0, 2].legend(handles + bands, labels + [b.get_label() for b in bands], fontsize=7,
+                    loc="upper right", ncol=2)
+    return fig
+
+
+def provenance(record, options, engine):
+    """The one-line footer of a figure: record, gamma, S_bar, Eq. 15 policy, engine, version.
+
+    Parameters
+    ----------
+    record : str
+        Name of the record.
+    options : ehf.runs.options.Options
+    engine : str
+    """
+    from ehf.version import __version__
+
+    S_bar = options.S_bar if isinstance(options.S_bar, str) else "custom"
+    return (f"record {record} · γ = {options.gamma:.4g} · S̄ {S_bar} · Eq. 15 policy "
+            f"{options.infeasible} · engine {engine} · ehf {__version__}")
+
+
+def add_footer(fig, footer):
+    """Write ``footer`` along the bottom edge of ``fig`` (nothing when it is None)."""
+    if footer:
+        # As the figure's x super-label, so that the constrained layout makes room for it.
+        fig.supxlabel(footer, x=0.005, ha="left", fontsize=6.5, color="0.35")
+
+
+def save_all(estimates, record, out_dir, footer=None):
+    """Write the Figure 2-6 analogues (and the true-error figure when there is truth) as PNG.
+
+    Parameters
+    ----------
+    estimates : pandas.DataFrame
+    record : pandas.DataFrame or None
+    out_dir : path
+    footer : str, optional
+        A provenance line for every figure (:func:`provenance`).
+
+    Returns
+    -------
+    list of pathlib.Path
+    """
+    import matplotlib
+    import matplotlib.pyplot as plt
+    from pathlib import Path
+
+    matplotlib.use("Agg", force=False)
+    out_dir = Path(out_dir)
+    figures = {f"fig{2 + i}_{AXES[i][2]}.png": estimates_by_axis(estimates, record, i)
+               for i in range(3)}
+    figures["fig5_attitude_P.png"] = P_diagonal(estimates, ("phi", "theta", "psi"))
+    figures["fig6_bias_P.png"] = P_diagonal(estimates, ("eps_x", "eps_y", "eps_z"))
+    if record is not None and "phi_true" in record:
+        figures["true_errors.png"] = true_errors(estimates, record)
+    paths = []
+    for name, fig in figures.items():
+        path = out_dir / name
+        add_footer(fig, footer)
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def frames_figure():
+    """The orbital frame in the orbit plane and the DSS boresights implied by Eq. 17.
+
+    Drawn in the x_o-z_o plane (the orbit plane), body = orbital frame at zero attitude:
+    z_o points to nadir, so both DSS look up, towards zenith, tilted forward.
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+
+    fig, ax = plt.subplots(figsize=(6.5, 5.5), constrained_layout=True)
+    ax.add_patch(Circle((0, -2.4), 1.4, color="#9ecae1"))
+    ax.text(0, -1.3, "Earth", ha="center", color="#3182bd")
+    arrow = dict(arrowstyle="->", lw=1.5)
+    ax.annotate("", xy=(1.2, 0), xytext=(0, 0), arrowprops=arrow)
+    ax.annotate("", xy=(0, -0.9), xytext=(0, 0), arrowprops=arrow)
+    ax.text(1.22, -0.12, r"$x_o$ (velocity)")
+    ax.text(0.05, -0.85, r"$z_o$ (nadir)")
+    ax.text(-1.3, -0.12, r"$y_o = z_o \times x_o$ out of the page (−orbit normal)", fontsize=8)
+    for b, name, color, dx in ((DSS1_BORESIGHT, "DSS1", "#d62728", 0.12),
+                               (DSS2_BORESIGHT, "DSS2", "#2ca02c", -0.12)):
+        # Plot +x right and zenith (-z) up.
+        ax.annotate("", xy=(b[0], -b[2]), xytext=(0, 0),
+                    arrowprops=dict(arrowstyle="->", color=color, lw=1.5))
+        angle = np.degrees(np.arctan2(-b[2], b[0]))
+        ax.text(b[0] + dx, -b[2] + 0.08, f"{name}\n{90 - angle:.0f}° from zenith", color=color,
+                fontsize=8, ha="left" if dx > 0 else "right")
+        for side in (-64, 64):
+            a = np.radians(angle + side)
+            ax.plot([0, 0.8 * np.cos(a)], [0, 0.8 * np.sin(a)], color=color, lw=0.6, ls=":")
+    ax.set(xlim=(-1.4, 1.9), ylim=(-1.4, 1.4), aspect="equal",
+           title="Orbit plane: orbital frame and DSS boresights\n(dotted: ±64° field of view)",
+           xlabel=r"along $x_o$ [unit vector]", ylabel=r"along $-z_o$, zenith [unit vector]")
+    return fig
+
+
+def hessian_sparsity(f_hessians, h_hessians, names=STATE):
+    """Which entries of each Hessian are non-zero (symbolically), one panel per component.
+
+    ``f_hessians`` and ``h_hessians`` are lists of sympy matrices
+    (``ehf.models.cbers2.derivation.expressions``); components whose Hessian is zero are left out.
+    """
+    import matplotlib.pyplot as plt
+
+    sets = [(f"f_{i + 1}", m) for i, m in enumerate(f_hessians)] + \
+           [(f"h_{i + 1}", m) for i, m in enumerate(h_hessians)]
+    sets = [(t, m) for t, m in sets if any(e != 0 for e in m)]
+    fig, axs = plt.subplots(1, len(sets), figsize=(2.6 * len(sets), 2.9), squeeze=False,
+                            constrained_layout=True)
+    labels = [SYMBOLS[n] for n in names]
+    for ax, (title, m) in zip(axs[0], sets):
+        mask = np.array([[e != 0 for e in row] for row in m.tolist()], dtype=float)
+        ax.imshow(mask, cmap="Greys", vmin=0, vmax=1)
+        ax.set_title(rf"$\partial^2 {title}/\partial x^2$: {int(mask.sum())} non-zero", fontsize=9)
+        ax.set(xticks=range(6), yticks=range(6), xlabel="x (row/column of the Hessian)")
+        ax.set_xticklabels(labels, fontsize=8)
+        ax.set_yticklabels(labels, fontsize=8)
+    return fig

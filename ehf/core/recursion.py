@@ -1,0 +1,868 @@
+"""The paper's Eqs. 10-15, once: the step shared by the EKF, the EHF, the SOEHF and the
+a-posteriori EHF.
+
+One-step predictor form (Silva, Kuga & Zanardi; ``docs/model.md``)::
+
+    A_k      = P_k^-1 + H_k^T R^-1 H_k
+    E_k      = A_k - gamma S_bar                       > 0                  (15)
+    M_k      = I - gamma S_bar P_k + H_k^T R^-1 H_k P_k   (= E_k P_k)
+    K_k      = P_k M_k^-1 H_k^T R^-1  = E_k^-1 H_k^T R^-1                  (10)
+    y~_k     = y_k - h(x_k) - 1/2 sum_i e_i tr[d2h_i/dx2 Pbar_k]
+    x_k+1    = f(x_k, u_k) + 1/2 sum_i e_i tr[d2f_i/dx2 Pbar_k] + F_k K_k y~_k  (11)
+    P_k+1    = F_k P_k M_k^-1 F_k^T + Q = F_k E_k^-1 F_k^T + Q             (12)
+    lam_k+1  = (F_k F_k^T + xi I)^-1 F_k (G_k lam_k - H_k^T R^-1 y~_k)      (13)
+    Pbar_k+1 = eta Pbar_k + (1 - eta) P_k lam_k lam_k^T P_k                 (14)
+
+The rungs of the ladder switch parts on:
+
+* EKF (``hinf=False, second=False``): ``gamma = 0``, no Eq. 15 work at all, so
+  ``E_k = A_k`` and ``K_k = P H^T (H P H^T + R)^-1``;
+* EHF (``hinf=True, second=False``): Eq. 15 checked at every step, ``Pbar = 0``;
+* SOEHF (``hinf=True, second=True``): all of it;
+* the a-posteriori (central) EHF (``hinf=True, posterior=True``): the EHF with the gain
+  ``K_k = P_k H_k^T (H_k P_k H_k^T + R)^-1 = A_k^-1 H_k^T R^-1``, the Kalman form of the
+  gain with the H-infinity ``P_k`` of Eq. 12 (Hassibi, Sayed & Kailath 1999; Simon 2006,
+  ch. 11). Its filtered estimate ``x_k + K_k y~_k`` is the one with the promise of Eq. 6,
+  and for it Eq. 15 at every step is exactly the condition (:mod:`ehf.studies.guarantee`).
+
+``P_k M_k^-1`` is the inverse of ``E_k``, computed from a Cholesky factor: it exists
+exactly when Eq. 15 holds, and it is symmetric by construction.
+
+Around the equations, two choices the paper leaves open: what a step does about Eq. 15
+(:data:`POLICIES`; the default runs an EKF step wherever the a-priori condition lacks a
+margin) and an innovation gate (:func:`innovation_gate`) that drops a measurement row
+whose residual is far outside its predicted spread.
+
+This module is the statement of the step: the reference engine (:mod:`ehf.filters`) runs
+it for any model, and the notebooks show it. The compiled engine (:mod:`ehf.filters.fast`) runs the
+same equations in their compiled twins, :mod:`ehf.core.kernel`, written as loops into
+buffers because, compiled as they stand, these small products would spend most of a step
+allocating arrays and calling BLAS; ``tests/test_twins.py`` and ``tests/test_kernel.py``
+hold the two equal, function by function and step by step. Failures
+are returned as status codes, not raised, so that both engines report them with the same
+:func:`failure_message`.
+
+The validated parameters of a filter are a :class:`Parameters`; its state is a
+:class:`State`. Both are frozen and checked when they are made, so no engine runs on
+unchecked input.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+#: What an H-infinity step does about Eq. 15 (its index is the code the kernels take; the
+#: first is the default):
+#:
+#: * ``"guard"``: run the nominal gamma only while the a-priori condition
+#:   ``P^-1 - gamma S_bar >= (gamma / GUARD) S_bar`` holds (which implies Eq. 15), else an
+#:   EKF step (``gamma = 0``), flagged by ``gamma_used``;
+#: * ``"bound"``: where Eq. 15 fails, run the step with ``margin * gamma_max`` and flag it;
+#: * ``"ekf"``: where Eq. 15 fails, run an EKF step and flag it;
+#: * ``"raise"``: where Eq. 15 fails, stop with a :class:`FilterError`.
+#:
+#: Why the guard (README, "What the reproduction finds"): under ``"bound"`` a step without
+#: measurements multiplies P by ``1 / (1 - margin)`` in its weakest direction, so an outage
+#: makes P grow geometrically until no Cholesky factor exists; ``"ekf"`` avoids that, but the
+#: next just-feasible step has ``P M^-1 = 1 / lambda_min(E)``, huge. The guard keeps
+#: ``E >= (gamma / GUARD) S_bar``, so ``P M^-1`` stays bounded.
+POLICIES = ("guard", "bound", "ekf", "raise")
+GUARDED, BOUND, EKF_STEP, RAISE = range(4)
+#: The guard's margin: the nominal gamma runs while it is below ``1 / (1 + 1/GUARD)`` of the
+#: a-priori limit ``1 / lambda_max(P S_bar)``.
+GUARD = 10.0
+#: The innovation gate, in predicted standard deviations: a measurement row whose residual
+#: exceeds ``GATE * sqrt((H P H^T + R)_ii)`` is rejected for that step and counted. Loose on
+#: purpose (a Gaussian residual passes it with probability 1 - 2e-9); ``inf`` turns it off.
+GATE = 6.0
+#: ``G_k`` of Eq. 13, undefined in the paper: ``M_k`` (``docs/model.md``) or the identity.
+G_CHOICES = ("M", "I")
+#: Fraction of a step's largest feasible gamma that ``"bound"`` uses.
+DEFAULT_MARGIN = 0.5
+#: The paper's parameters of Eqs. 13-14 (Section 3).
+PAPER_ETA, PAPER_XI, PAPER_LAMBDA0 = 0.9, 1.3, 0.1
+
+#: The status of a step, the one table of every filter and engine (the UKF and the MEKF
+#: report theirs with it too). NOT_PD names the matrix in ``detail``, an index of MATRICES.
+OK, EQ15_FAILED, NOT_PD, NON_FINITE = 0, 1, 2, 3
+MATRICES = ("P", "P^-1 + H^T R^-1 H", "the Eq. 15 matrix", "R", "F F^T + xi I (Eq. 13)",
+            "the innovation covariance H P H^T + R", "the filtered P_post")
+#: The ``detail`` of a NOT_PD failure: which matrix of MATRICES had no Cholesky factor.
+(P_MATRIX, INFORMATION_MATRIX, EQ15_MATRIX, R_MATRIX, EQ13_MATRIX, INNOVATION_MATRIX,
+ POSTERIOR_MATRIX) = range(len(MATRICES))
+CAUSES = {OK: "ok", EQ15_FAILED: "eq15_failed", NOT_PD: "diverged", NON_FINITE: "diverged"}
+
+
+class FilterError(RuntimeError):
+    """A run cannot go on: the filter diverged, or Eq. 15 failed under ``infeasible="raise"``.
+
+    Attributes
+    ----------
+    step : int
+        Index of the step at which the run stopped.
+    cause : {"diverged", "eq15_failed"}
+        Why it stopped.
+    partial : RunResult or None
+        What the run recorded before the failing step (set by the engines' record loops).
+    """
+
+    def __init__(self, message, step, cause="diverged", partial=None):
+        super().__init__(message)
+        self.step = step
+        self.cause = cause
+        self.partial = partial
+
+
+def failure_message(code, k, detail, min_eig, gamma, gamma_max):
+    """The words for a step that returned status ``code`` (both engines use them)."""
+    if code == EQ15_FAILED:
+        return (f"Eq. 15 fails at step {k}: smallest eigenvalue of P^-1 - gamma S_bar + "
+                f"H^T R^-1 H is {min_eig:.4g} for gamma = {gamma:.4g} (largest feasible gamma "
+                f"at this step: {gamma_max:.4g})")
+    if code == NOT_PD:
+        return (f"filter diverged at step {k}: {MATRICES[int(detail)]} is not positive "
+                f"definite")
+    return f"filter diverged at step {k}: non-finite state or matrix"
+
+
+def raise_failure(code, k, detail, min_eig, gamma, gamma_max):
+    """Raise the :class:`FilterError` for a failed step."""
+    raise FilterError(failure_message(code, k, detail, min_eig, gamma, gamma_max), k,
+                      CAUSES[code])
+
+
+@dataclass
+class RunResult:
+    """What a run records, one row per step.
+
+    Attributes
+    ----------
+    x : ndarray, (N, n)
+        Filtered estimates ``x_k + K_k y~_k``.
+    P_diag : ndarray, (N, n)
+        Diagonal of ``P_k M_k^-1`` (the matrix of the filtered estimate).
+    eq15_min_eig : ndarray, (N,)
+        Smallest eigenvalue of the Eq. 15 matrix for the nominal ``gamma`` (NaN for the EKF).
+    gamma_max : ndarray, (N,)
+        Largest ``gamma`` for which Eq. 15 holds at that step (``inf`` if any; NaN for the EKF).
+    gamma_used : ndarray, (N,)
+        The ``gamma`` the step actually used (below nominal where it was bounded).
+    feasible : ndarray of bool, (N,)
+        Whether Eq. 15 held with the nominal ``gamma`` (always for the EKF).
+    innovation : ndarray, (N, m)
+        Residual ``y~_k`` (NaN where the measurement was missing or rejected).
+    rejected : ndarray of bool, (N, m)
+        Measurements the innovation gate refused.
+    x_prior : ndarray, (N, n)
+        Predicted estimates ``x_k`` before the update with ``y_k``: the estimate whose
+        error energy Eq. 6 bounds (:mod:`ehf.studies.guarantee`).
+    """
+
+    x: np.ndarray
+    P_diag: np.ndarray
+    eq15_min_eig: np.ndarray
+    gamma_max: np.ndarray
+    gamma_used: np.ndarray
+    feasible: np.ndarray
+    innovation: np.ndarray
+    rejected: np.ndarray
+    x_prior: np.ndarray
+
+    def head(self, k):
+        """The first ``k`` steps (a copy)."""
+        return RunResult(**{f: getattr(self, f)[:k].copy() for f in self.__dataclass_fields__})
+
+    @classmethod
+    def empty(cls, N, n, m):
+        """Uninitialised arrays for ``N`` steps of ``n`` states and ``m`` measurements."""
+        return cls(x=np.empty((N, n)), P_diag=np.empty((N, n)), eq15_min_eig=np.empty(N),
+                   gamma_max=np.empty(N), gamma_used=np.empty(N),
+                   feasible=np.empty(N, dtype=np.bool_), innovation=np.empty((N, m)),
+                   rejected=np.empty((N, m), dtype=np.bool_), x_prior=np.empty((N, n)))
+
+    @classmethod
+    def kalman(cls, N, n, m):
+        """:meth:`empty`, with the Eq. 15 columns of a Kalman filter filled in: no
+        eigenvalue or limit (NaN), gamma 0 and every step feasible."""
+        out = cls.empty(N, n, m)
+        out.eq15_min_eig[:] = np.nan
+        out.gamma_max[:] = np.nan
+        out.gamma_used[:] = 0.0
+        out.feasible[:] = True
+        return out
+
+
+# ----------------------------------------------------------------------------- linear algebra
+
+def cholesky(a):
+    """Lower Cholesky factor of a symmetric matrix and whether it is positive definite.
+
+    :mod:`ehf.filters.fast` compiles its own fixed-size version of this function (same contract).
+    """
+    if not np.all(np.isfinite(a)):
+        return np.zeros_like(a), False
+    try:
+        return np.linalg.cholesky(a), True
+    except np.linalg.LinAlgError:
+        return np.zeros_like(a), False
+
+
+def tril_inverse(L):
+    """Inverse of a lower-triangular matrix (compiled separately by :mod:`ehf.filters.fast`)."""
+    return np.linalg.inv(L)
+
+
+def cholesky_by_loops(a):
+    """:func:`cholesky` written as loops: the version :mod:`ehf.filters.fast` compiles in its place,
+    and the one the UKF uses in both engines (:mod:`ehf.filters.ukf` says why)."""
+    n = a.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        d = a[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:           # also false for NaN
+            return L, False
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, n):
+            v = a[i, j]
+            for k in range(j):
+                v -= L[i, k] * L[j, k]
+            L[i, j] = v / L[j, j]
+    return L, True
+
+
+def tril_inverse_by_loops(L):
+    """:func:`tril_inverse` by forward substitution, as loops (see :func:`cholesky_by_loops`)."""
+    n = L.shape[0]
+    X = np.zeros((n, n))
+    for j in range(n):
+        X[j, j] = 1.0 / L[j, j]
+        for i in range(j + 1, n):
+            v = 0.0
+            for k in range(j, i):
+                v -= L[i, k] * X[k, j]
+            X[i, j] = v / L[i, i]
+    return X
+
+
+def spd_inverse_from_factor(L_inv):
+    """``A^-1 = L^-T L^-1`` from the inverse of the Cholesky factor ``L`` of ``A``."""
+    return np.ascontiguousarray(L_inv.T) @ L_inv
+
+
+def trace_terms(hessians, rows, Pbar):
+    """``tr[d2v_i/dx2 Pbar]`` for the components ``rows``: the second-order terms of Eq. 11."""
+    out = np.empty(rows.size)
+    PbarT = np.ascontiguousarray(Pbar.T)
+    for a in range(rows.size):
+        out[a] = np.sum(hessians[rows[a]] * PbarT)
+    return out
+
+
+# ----------------------------------------------------------------------------- the equations
+
+def available_rows(y):
+    """Indices of the measurements present at this step (NaN = missing)."""
+    rows = np.empty(y.size, dtype=np.int64)
+    q = 0
+    for a in range(y.size):
+        if not np.isnan(y[a]):
+            rows[q] = a
+            q += 1
+    return rows[:q]
+
+
+def residual(y, hx, hH, Pbar, rows, second):
+    """``y~_k`` of Eq. 11 on the available ``rows``, with the second-order term when asked."""
+    y_res = np.empty(rows.size)
+    for a in range(rows.size):
+        y_res[a] = y[rows[a]] - hx[rows[a]]
+    if second and rows.size > 0:
+        y_res -= 0.5 * trace_terms(hH, rows, Pbar)
+    return y_res
+
+
+def gate_rejects(res, spread, gate):
+    """The innovation gate's rule, for every filter and engine: a residual ``res`` is
+    rejected where it exceeds ``gate`` predicted standard deviations ``sqrt(spread)``
+    (False for a NaN residual, and always where ``gate = inf``, off)."""
+    return res * res > gate * gate * spread
+
+
+def gated(rows, y_res, spread, gate, rejected):
+    """The positions in ``rows`` that the gate keeps, given each row's residual and
+    predicted variance ``spread``; the rows it refuses are flagged in ``rejected`` (m,)."""
+    keep = np.empty(rows.size, dtype=np.int64)
+    q = 0
+    for a in range(rows.size):
+        if gate_rejects(y_res[a], spread[a], gate):
+            rejected[rows[a]] = True
+        else:
+            keep[q] = a
+            q += 1
+    return keep[:q]
+
+
+def innovation_gate(rows, y_res, H, R, P, gate):
+    """Drop the ``rows`` whose residual exceeds ``gate`` predicted standard deviations.
+
+    The predicted variance of row i is ``(H P H^T + R)_ii``. Returns the kept rows, their
+    residuals and a flag per measurement (m,) that is True where a row was rejected.
+    """
+    rejected = np.zeros(R.shape[0], dtype=np.bool_)
+    spread = np.empty(rows.size)
+    for a in range(rows.size):
+        r = rows[a]
+        spread[a] = H[r] @ P @ H[r] + R[r, r]
+    keep = gated(rows, y_res, spread, gate, rejected)
+    return rows[keep], y_res[keep], rejected
+
+
+def information(P_inv, H, R_inv):
+    """``A_k = P_k^-1 + H_k^T R^-1 H_k``, and ``H_k^T R^-1`` (Eqs. 10, 12 and 15)."""
+    HtRinv = np.ascontiguousarray(H.T) @ R_inv
+    return P_inv + HtRinv @ H, HtRinv
+
+
+def eq15_check(A, A_factor_inv, gamma, S_bar, s_scalar):
+    """Eq. 15: smallest eigenvalue of ``A - gamma S_bar`` and the largest feasible gamma.
+
+    ``gamma_max = 1 / lambda_max(A^-1 S_bar)`` (``inf`` when S_bar weights nothing that A
+    does not dominate). When ``S_bar = s I`` (``s_scalar = s > 0``), one eigenvalue problem
+    gives both: ``lambda_min(A) - gamma s`` and ``lambda_min(A) / s``.
+    """
+    if s_scalar > 0.0:
+        a_min = np.linalg.eigvalsh(A).min()
+        return a_min - gamma * s_scalar, a_min / s_scalar
+    W = A_factor_inv @ S_bar @ np.ascontiguousarray(A_factor_inv.T)
+    top = np.linalg.eigvalsh(W).max()
+    gamma_max = np.inf if top <= 0.0 else 1.0 / top
+    return np.linalg.eigvalsh(A - gamma * S_bar).min(), gamma_max
+
+
+def gain(PM_inv, HtRinv):
+    """Eq. 10: ``K_k = P_k M_k^-1 H_k^T R^-1``."""
+    return PM_inv @ HtRinv
+
+
+def predicted_state(fx, F, K, y_res, fH, Pbar, second):
+    """Eq. 11: ``x_k+1 = f(x_k) + 1/2 sum_i e_i tr[d2f_i/dx2 Pbar_k] + F_k K_k y~_k``."""
+    x_next = fx + F @ (K @ y_res)
+    if second:
+        x_next += 0.5 * trace_terms(fH, np.arange(fx.size), Pbar)
+    return x_next
+
+
+def predicted_matrix(F, PM_inv, Q):
+    """Eq. 12: ``P_k+1 = F_k P_k M_k^-1 F_k^T + Q``, symmetrised against rounding."""
+    P_next = F @ PM_inv @ np.ascontiguousarray(F.T) + Q
+    return 0.5 * (P_next + P_next.T)
+
+
+def multiplier(F, G, lam, HtRinv, y_res, xi):
+    """Eq. 13: ``lam_k+1 = (F_k F_k^T + xi I)^-1 F_k (G_k lam_k - H_k^T R^-1 y~_k)``.
+
+    ``F F^T + xi I`` is positive definite for any finite F, so it is solved by Cholesky;
+    returns ``(lam_next, ok)``, with ``ok`` False where rounding has made it indefinite.
+    """
+    n = lam.size
+    c, ok = cholesky(F @ np.ascontiguousarray(F.T) + xi * np.eye(n))
+    if not ok:
+        return lam, False
+    c_inv = tril_inverse(c)
+    return spd_inverse_from_factor(c_inv) @ (F @ (G @ lam - HtRinv @ y_res)), True
+
+
+def quadratic_error(eta, Pbar, P, lam):
+    """Eq. 14: ``Pbar_k+1 = eta Pbar_k + (1 - eta) P_k lam_k lam_k^T P_k``."""
+    Pl = P @ lam
+    return eta * Pbar + (1.0 - eta) * np.outer(Pl, Pl)
+
+
+def prior_allows(P_inv, gamma, S_bar):
+    """Whether ``P^-1 - gamma S_bar > 0``: gamma below the a-priori limit, the largest gamma
+    for which a step without measurements meets Eq. 15, ``1 / lambda_max(P S_bar)``.
+
+    A Cholesky factor exists exactly when the matrix is positive definite, so no eigenvalue
+    problem is needed for the decision.
+    """
+    return cholesky(P_inv - gamma * S_bar)[1]
+
+
+def eq15_policy(policy, feasible, prior_ok, gamma, gamma_max, margin):
+    """The gamma a step uses under the Eq. 15 ``policy`` (:data:`POLICIES`), or :data:`STOP`.
+
+    ``feasible``: Eq. 15 holds at the nominal ``gamma``; ``prior_ok``: the guard's a-priori
+    test passed (only read by ``"guard"``); ``gamma_max`` and ``margin``: ``"bound"``'s. Both
+    engines decide here, so the policies are stated once.
+    """
+    if policy == GUARDED:
+        return gamma if prior_ok else 0.0
+    if feasible:
+        return gamma
+    if policy == RAISE:
+        return STOP
+    return margin * gamma_max if policy == BOUND else 0.0
+
+
+#: What :func:`eq15_policy` returns where the step must stop (``"raise"``).
+STOP = -1.0
+
+
+class ModelAt(NamedTuple):
+    """The model's values at ``x_k``, as a step takes them: ``f(x_k, u_k)`` (n,), ``F_k``
+    (n, n) and the Hessians of f (n, n, n; read only by a second-order filter), ``h(x_k)``
+    (m,), ``H_k`` (m, n) and the Hessians of h (m, n, n)."""
+
+    fx: np.ndarray
+    F: np.ndarray
+    fH: np.ndarray
+    hx: np.ndarray
+    H: np.ndarray
+    hH: np.ndarray
+
+
+class Step(NamedTuple):
+    """What :func:`step` returns: ``status`` (OK, EQ15_FAILED, NOT_PD or NON_FINITE, with
+    ``detail``; then the state fields hold the unchanged state), the next state, the
+    filtered estimate ``x_post = x_k + K_k y~_k`` and its matrix ``P_post = P_k M_k^-1``,
+    ``y_res`` (m,, NaN in unused rows), Eq. 15's ``min_eig`` and ``gamma_max`` (NaN for the
+    EKF), the ``gamma_used``, ``feasible`` (Eq. 15 at the nominal gamma) and the rows the
+    gate ``rejected`` (m,)."""
+
+    status: int
+    detail: int
+    x_next: np.ndarray
+    P_next: np.ndarray
+    Pbar_next: np.ndarray
+    lam_next: np.ndarray
+    x_post: np.ndarray
+    P_post: np.ndarray
+    y_res: np.ndarray
+    min_eig: float
+    gamma_max: float
+    gamma_used: float
+    feasible: bool
+    rejected: np.ndarray
+
+
+def step(x, P, Pbar, lam, y, at, Q, R, S_bar, cfg):
+    """One step of Eqs. 10-15 from the model's values at ``x_k``.
+
+    Parameters
+    ----------
+    x, P, Pbar, lam : ndarray
+        State at step k: ``x_k`` (n,), ``P_k``, ``Pbar_k`` (n, n), ``lam_k`` (n,).
+    y : ndarray, (m,)
+        Measurement, NaN where missing.
+    at : ModelAt
+        The model's values at ``x_k``.
+    Q, R, S_bar : ndarray
+        The step's process weight, the measurement weight and Eq. 15's error weight.
+    cfg : numpy.record
+        The filter's scalar parameters (:data:`CONFIG`, :attr:`Parameters.config`): the
+        rung (``hinf``, ``second``), Eq. 15 (``gamma``, ``s_scalar``, ``policy``,
+        ``margin``), Eqs. 13-14 (``G_is_M``, ``eta``, ``xi``) and the innovation ``gate``.
+
+    Returns
+    -------
+    Step
+    """
+    n, m = x.size, y.size
+    rows = available_rows(y)
+    y_res = residual(y, at.hx, at.hH, Pbar, rows, cfg.second)
+    rejected = np.zeros(m, dtype=np.bool_)
+    if cfg.gate < np.inf and rows.size > 0:
+        rows, y_res, rejected = innovation_gate(rows, y_res, at.H, R, P, cfg.gate)
+    nan = np.nan
+
+    def stopped(status, detail, min_eig=nan, gamma_max=nan, g=0.0, feasible=False):
+        return Step(status, detail, x, P, Pbar, lam, x, P, np.full(m, nan), min_eig, gamma_max,
+                    g, feasible, rejected)
+
+    q = rows.size
+    H_k = np.empty((q, n))
+    R_k = np.empty((q, q))
+    for a in range(q):
+        H_k[a] = at.H[rows[a]]
+        for b in range(q):
+            R_k[a, b] = R[rows[a], rows[b]]
+    R_inv = np.zeros((q, q))
+    if q > 0:
+        cr, ok = cholesky(R_k)
+        if not ok:
+            return stopped(NOT_PD, R_MATRIX)
+        R_inv = spd_inverse_from_factor(tril_inverse(cr))
+
+    c, ok = cholesky(P)
+    if not ok:
+        return stopped(NOT_PD, P_MATRIX)
+    P_inv = spd_inverse_from_factor(tril_inverse(c))
+    A, HtRinv = information(P_inv, H_k, R_inv)
+    ca, ok = cholesky(A)
+    if not ok:
+        return stopped(NOT_PD, INFORMATION_MATRIX)
+    ca_inv = tril_inverse(ca)
+
+    min_eig, gamma_max, g, feasible = nan, nan, 0.0, True
+    ce_inv = ca_inv                               # E = A while gamma = 0 (the EKF)
+    if cfg.hinf:
+        if not np.all(np.isfinite(ca_inv)):
+            return stopped(NON_FINITE, 0)
+        min_eig, gamma_max = eq15_check(A, ca_inv, cfg.gamma, S_bar, cfg.s_scalar)   # (15)
+        feasible = min_eig > 0.0
+        prior_ok = (cfg.policy != GUARDED
+                    or prior_allows(P_inv, cfg.gamma * (1.0 + 1.0 / GUARD), S_bar))
+        g = eq15_policy(cfg.policy, feasible, prior_ok, cfg.gamma, gamma_max, cfg.margin)
+        if g == STOP:
+            return stopped(EQ15_FAILED, 0, min_eig, gamma_max, cfg.gamma, False)
+        if g != 0.0:
+            ce, ok = cholesky(A - g * S_bar)
+            if not ok:
+                return stopped(NOT_PD, EQ15_MATRIX, min_eig, gamma_max, g, feasible)
+            ce_inv = tril_inverse(ce)
+    PM_inv = spd_inverse_from_factor(ce_inv)                                   # P_k M_k^-1
+
+    # (10); the a-posteriori rung's gain is P H^T (H P H^T + R)^-1 = A^-1 H^T R^-1
+    K = gain(spd_inverse_from_factor(ca_inv) if cfg.posterior else PM_inv, HtRinv)
+    x_next = predicted_state(at.fx, at.F, K, y_res, at.fH, Pbar, cfg.second)   # (11)
+    Pbar_next, lam_next = Pbar, lam
+    if cfg.second:
+        M = np.eye(n) - g * S_bar @ P + HtRinv @ H_k @ P
+        G = M if cfg.G_is_M else np.eye(n)
+        lam_next, ok = multiplier(at.F, G, lam, HtRinv, y_res, cfg.xi)         # (13)
+        if not ok:
+            return stopped(NOT_PD, EQ13_MATRIX, min_eig, gamma_max, g, feasible)
+        Pbar_next = quadratic_error(cfg.eta, Pbar, P, lam)                     # (14)
+    P_next = predicted_matrix(at.F, PM_inv, Q)                                 # (12)
+
+    if not (np.all(np.isfinite(x_next)) and np.all(np.isfinite(P_next))
+            and np.all(np.isfinite(Pbar_next)) and np.all(np.isfinite(lam_next))):
+        return stopped(NON_FINITE, 0, min_eig, gamma_max, g, feasible)
+    y_full = np.full(m, nan)
+    for a in range(q):
+        y_full[rows[a]] = y_res[a]
+    return Step(OK, 0, x_next, P_next, Pbar_next, lam_next, x + K @ y_res, PM_inv, y_full,
+                min_eig, gamma_max, g, feasible, rejected)
+
+
+#: The functions of this module that compiled code may call (ehf.filters.fast registers them for the
+#: compiled UKF and MEKF; the compiled EKF, EHF and SOEHF run ehf.core.kernel).
+KERNELS = (cholesky, tril_inverse, spd_inverse_from_factor, trace_terms, available_rows,
+           residual, gate_rejects, gated, innovation_gate, information, eq15_check,
+           eq15_policy, prior_allows, gain, predicted_state, predicted_matrix, multiplier,
+           quadratic_error)
+
+
+# ----------------------------------------------------------------------------- validation
+
+def finite_array(a, name):
+    """``a`` as a float array, or a ValueError naming it."""
+    try:
+        a = np.array(a, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be numeric: {exc}") from None
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} has non-finite entries: {a}")
+    return a
+
+
+def finite_scalar(a, name):
+    """``a`` as a finite float, or a ValueError naming it."""
+    a = finite_array(a, name)
+    if a.ndim != 0:
+        raise ValueError(f"{name} must be a number, got shape {a.shape}")
+    return float(a)
+
+
+def symmetric(a, n, name, definite=True):
+    """``a`` as an (n, n) symmetric positive (semi)definite float array, or a ValueError."""
+    a = finite_array(a, name)
+    if a.shape != (n, n):
+        raise ValueError(f"{name} must have shape ({n}, {n}), got {a.shape}")
+    if not np.allclose(a, a.T, rtol=1e-10, atol=1e-14 * max(1.0, np.abs(a).max())):
+        raise ValueError(f"{name} must be symmetric")
+    smallest = np.linalg.eigvalsh(a).min()
+    if definite and smallest <= 0:
+        raise ValueError(f"{name} must be positive definite (smallest eigenvalue {smallest:.3g})")
+    if not definite and smallest < -1e-12 * max(1.0, np.abs(a).max()):
+        raise ValueError(f"{name} must be positive semidefinite "
+                         f"(smallest eigenvalue {smallest:.3g})")
+    return a
+
+
+def record_inputs(parameters, ys, f_args, h_args, q_scale, substeps, gap_q, Q_gap):
+    """A record's inputs to a Python-driven run, checked: the measurements (N, m), the
+    per-step model arguments (lists of N tuples, default empty) and the step plan
+    (:func:`step_plan`). Returns ``(ys, f_args, h_args, q_scale, substeps, gap_q, Q_gap)``.
+    """
+    ys = np.asarray(ys, dtype=float)
+    if ys.ndim != 2 or ys.shape[1] != parameters.m:
+        raise ValueError(f"ys must have shape (N, {parameters.m}), got {ys.shape}")
+    N = ys.shape[0]
+    f_args = [()] * N if f_args is None else list(f_args)
+    h_args = [()] * N if h_args is None else list(h_args)
+    if len(f_args) != N or len(h_args) != N:
+        raise ValueError(f"f_args and h_args need one entry per step ({N}), "
+                         f"got {len(f_args)} and {len(h_args)}")
+    for name, seq in (("f_args", f_args), ("h_args", h_args)):
+        for k, args in enumerate(seq):
+            for a in args:
+                if not np.all(np.isfinite(a)):
+                    raise ValueError(f"{name}[{k}] has non-finite entries: {args}")
+    plan = step_plan(q_scale, substeps, N, gap_q, Q_gap, parameters.n)
+    return (ys, f_args, h_args) + plan
+
+
+def step_plan(q_scale, substeps, N, gap_q=None, Q_gap=None, n=None):
+    """How each of N steps propagates, checked: ``(q_scale, substeps, gap_q, Q_gap)``.
+
+    Step k propagates in ``substeps[k]`` sub-steps (int >= 1, default 1); sub-step i uses
+    the process weight ``q_scale[k] Q + (2i + 1) gap_q[k] Q_gap`` (``q_scale`` default 1,
+    ``gap_q`` default 0). Summed over a bridged gap of n sub-steps the second term is
+    ``n^2 gap_q[k] Q_gap``: with ``gap_q = dt^2`` and ``Q_gap`` the variance of the rate
+    error, the error of an unknown rate held over the gap's length, which grows with the
+    gap, not with its square root. ``Q_gap`` is (n, n), positive semidefinite (default 0).
+    """
+    qs = np.ones(N) if q_scale is None else np.ascontiguousarray(q_scale, dtype=float)
+    ns = np.ones(N, dtype=np.int64) if substeps is None else np.asarray(substeps)
+    gq = np.zeros(N) if gap_q is None else np.ascontiguousarray(gap_q, dtype=float)
+    if qs.shape != (N,) or ns.shape != (N,) or gq.shape != (N,):
+        raise ValueError(f"q_scale, substeps and gap_q need one entry per step ({N}), got "
+                         f"shapes {qs.shape}, {ns.shape} and {gq.shape}")
+    for name, a in (("q_scale", qs), ("gap_q", gq)):
+        if not (np.all(np.isfinite(a)) and np.all(a >= 0)):
+            raise ValueError(f"{name} must be finite and >= 0")
+    if not (np.issubdtype(ns.dtype, np.integer) and np.all(ns >= 1)):
+        raise ValueError("substeps must be integers >= 1")
+    if n is None:
+        n = 0 if Q_gap is None else np.shape(Q_gap)[0]
+    Qg = np.zeros((n, n)) if Q_gap is None else symmetric(Q_gap, n, "Q_gap", definite=False)
+    return qs, np.ascontiguousarray(ns, dtype=np.int64), gq, np.ascontiguousarray(Qg)
+
+
+def check_gate(gate):
+    """The innovation gate as a float > 0 (``inf`` = off), or a ValueError."""
+    try:
+        g = float(gate)
+    except (TypeError, ValueError):
+        raise ValueError(f"gate must be a number of standard deviations > 0 or inf (off), "
+                         f"got {gate!r}") from None
+    if not g > 0:
+        raise ValueError(f"gate must be > 0 standard deviations (inf turns it off), got {g}")
+    return g
+
+
+def choice(value, allowed, name):
+    """``value`` if it is one of ``allowed``, else a ValueError listing them."""
+    if not isinstance(value, str) or value not in allowed:
+        raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+    return value
+
+
+#: The layout of a filter's scalar parameters as the steps of both engines read them
+#: (:attr:`Parameters.config`): one record, its fields named as in :class:`Parameters`
+#: (the policy by its index in :data:`POLICIES`, ``G_is_M`` for ``G == "M"``).
+CONFIG = np.dtype([("hinf", np.bool_), ("second", np.bool_), ("posterior", np.bool_),
+                   ("gamma", np.float64),
+                   ("s_scalar", np.float64), ("policy", np.int64), ("margin", np.float64),
+                   ("G_is_M", np.bool_), ("eta", np.float64), ("xi", np.float64),
+                   ("gate", np.float64)])
+
+
+def _frozen(a):
+    a = np.array(a, dtype=float)
+    a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True)
+class Parameters:
+    """The validated, fixed parameters of one filter (the state is a :class:`State`).
+
+    Parameters
+    ----------
+    Q, R : array_like
+        Process weight (n, n), positive semidefinite, and measurement weight (m, m),
+        positive definite.
+    hinf, second, posterior : bool
+        The rung: EKF (all False), EHF (``hinf``), SOEHF (``hinf, second``), the
+        a-posteriori EHF (``hinf, posterior``).
+    gamma : float
+        Performance parameter of Eqs. 6 and 15, ``>= 0`` (ignored by the EKF). Its scale
+        is the inverse square of the state's units (Eq. 15 compares ``gamma S_bar`` with
+        ``P^-1``).
+    S_bar : array_like, optional
+        Error weight ``L^T S L`` of Eq. 15 (n, n), positive semidefinite; default identity.
+    infeasible : {"bound", "raise", "ekf", "guard"}
+        Eq. 15 policy (:data:`POLICIES`).
+    margin : float
+        Fraction of the step's ``gamma_max`` used by ``"bound"``, ``0 < margin < 1``.
+    G : {"M", "I"}
+        ``G_k`` of Eq. 13.
+    eta, xi : float
+        Forgetting factor of Eq. 14 (``0 < eta <= 1``), regularisation of Eq. 13 (``> 0``).
+    gate : float
+        Innovation gate in predicted standard deviations (default :data:`GATE`); ``inf``
+        turns it off.
+    """
+
+    Q: np.ndarray
+    R: np.ndarray
+    hinf: bool = False
+    second: bool = False
+    posterior: bool = False
+    gamma: float = 0.0
+    S_bar: np.ndarray | None = None
+    infeasible: str = POLICIES[0]
+    margin: float = DEFAULT_MARGIN
+    G: str = G_CHOICES[0]
+    eta: float = PAPER_ETA
+    xi: float = PAPER_XI
+    gate: float = GATE
+    s_scalar: float = field(init=False, default=0.0)
+
+    def __post_init__(self):
+        Q = finite_array(self.Q, "Q")
+        if Q.ndim != 2 or Q.shape[0] != Q.shape[1]:
+            raise ValueError(f"Q must be a square matrix, got shape {Q.shape}")
+        n = Q.shape[0]
+        R = finite_array(self.R, "R")
+        if R.ndim != 2 or R.shape[0] != R.shape[1]:
+            raise ValueError(f"R must be a square matrix, got shape {R.shape}")
+        S_bar = np.eye(n) if self.S_bar is None else symmetric(self.S_bar, n, "S_bar", False)
+        gamma = finite_scalar(self.gamma, "gamma")
+        if gamma < 0:
+            raise ValueError(f"gamma must be >= 0, got {gamma}")
+        if (self.second or self.posterior) and not self.hinf:
+            raise ValueError("the second-order and the a-posteriori filters are H-infinity "
+                             "filters: second and posterior need hinf")
+        if self.second and self.posterior:
+            raise ValueError("the a-posteriori rung is first order: posterior excludes second")
+        eta, xi, margin = (finite_scalar(self.eta, "eta"), finite_scalar(self.xi, "xi"),
+                           finite_scalar(self.margin, "margin"))
+        if not 0 < eta <= 1:
+            raise ValueError(f"eta must satisfy 0 < eta <= 1, got {eta}")
+        if xi <= 0:
+            raise ValueError(f"xi must be > 0, got {xi}")
+        if not 0 < margin < 1:
+            raise ValueError(f"margin must satisfy 0 < margin < 1, got {margin}")
+        gate = check_gate(self.gate)
+        d = S_bar[0, 0]
+        s_scalar = float(d) if d > 0 and np.array_equal(S_bar, d * np.eye(n)) else 0.0
+        values = dict(Q=_frozen(symmetric(Q, n, "Q", definite=False)),
+                      R=_frozen(symmetric(R, R.shape[0], "R")), hinf=bool(self.hinf),
+                      second=bool(self.second), posterior=bool(self.posterior),
+                      gamma=gamma if self.hinf else 0.0,
+                      S_bar=_frozen(S_bar), infeasible=choice(self.infeasible, POLICIES,
+                                                              "infeasible"),
+                      margin=margin, G=choice(self.G, G_CHOICES, "G"), eta=eta, xi=xi,
+                      gate=gate, s_scalar=s_scalar)
+        for name, value in values.items():
+            object.__setattr__(self, name, value)
+
+    @functools.cached_property
+    def config(self):
+        """The scalar parameters as both engines' steps take them: a one-row, read-only
+        record array of :data:`CONFIG` (``config[0]`` is the ``cfg`` of :func:`step`)."""
+        values = dict(hinf=self.hinf, second=self.second, posterior=self.posterior,
+                      gamma=self.gamma,
+                      s_scalar=self.s_scalar, policy=self.policy_code, margin=self.margin,
+                      G_is_M=self.G == "M", eta=self.eta, xi=self.xi, gate=self.gate)
+        assert tuple(values) == CONFIG.names, "Parameters.config and CONFIG disagree"
+        out = np.zeros(1, dtype=CONFIG).view(np.recarray)
+        for name, value in values.items():
+            out[name] = value
+        out.flags.writeable = False
+        return out
+
+    @property
+    def policy_code(self):
+        """The index of :attr:`infeasible` in :data:`POLICIES`, as the kernels take it."""
+        return POLICIES.index(self.infeasible)
+
+    @property
+    def n(self):
+        """Number of states."""
+        return self.Q.shape[0]
+
+    @property
+    def m(self):
+        """Number of measurements."""
+        return self.R.shape[0]
+
+    def check_model(self, n, m):
+        """A ValueError unless the model has ``n`` states and ``m`` measurements like Q and R."""
+        if (self.n, self.m) != (n, m):
+            raise ValueError(f"the model has {n} states and {m} measurements, but Q is "
+                             f"{self.Q.shape} and R is {self.R.shape}; they must be ({n}, {n}) "
+                             f"and ({m}, {m})")
+
+
+@dataclass(frozen=True)
+class State:
+    """The state of a filter between steps: ``x_k, P_k, Pbar_k, lam_k`` and the index k.
+
+    Use :meth:`initial` to make a checked one from the initial values.
+    """
+
+    x: np.ndarray
+    P: np.ndarray
+    Pbar: np.ndarray
+    lam: np.ndarray
+    k: int = 0
+
+    @classmethod
+    def initial(cls, x0, P0, lambda0=PAPER_LAMBDA0, Pbar0=None):
+        """Checked initial state.
+
+        Parameters
+        ----------
+        x0 : array_like, (n,)
+            Initial estimate.
+        P0 : array_like, (n, n)
+            Initial matrix, symmetric positive definite.
+        lambda0 : float or array_like, (n,)
+            Initial Lagrange multiplier of Eq. 13 (used by the SOEHF only).
+        Pbar0 : array_like, (n, n), optional
+            Initial matrix of Eq. 14, positive semidefinite (default 0).
+        """
+        x = finite_array(x0, "x0")
+        if x.ndim != 1:
+            raise ValueError(f"x0 must be a 1-D array, got shape {x.shape}")
+        n = x.size
+        lam = finite_array(lambda0, "lambda0")
+        lam = np.full(n, float(lam)) if lam.ndim == 0 else lam
+        if lam.shape != (n,):
+            raise ValueError(f"lambda0 must be a scalar or have shape ({n},), got "
+                             f"{np.shape(lambda0)}")
+        Pbar = np.zeros((n, n)) if Pbar0 is None else symmetric(Pbar0, n, "Pbar0", False)
+        return cls(x=_frozen(x), P=_frozen(symmetric(P0, n, "P0")), Pbar=_frozen(Pbar),
+                   lam=_frozen(lam))
+
+    def check(self, parameters):
+        """A ValueError unless this state has the parameters' number of states."""
+        if self.x.size != parameters.n:
+            raise ValueError(f"x0 has {self.x.size} states but Q is {parameters.Q.shape}")
+
+
+class HoldsState:
+    """The filter classes' view of the :class:`State` they hold as ``self.state``: the
+    predicted ``x``, ``P`` and the step count ``k`` (read only)."""
+
+    @property
+    def x(self):
+        return self.state.x
+
+    @property
+    def P(self):
+        return self.state.P
+
+    @property
+    def k(self):
+        return self.state.k

@@ -1,0 +1,47 @@
+"""Files whole or absent: written beside their place, flushed to disk, then renamed into it.
+
+The outputs of a run (:mod:`ehf.apps.outputs`), the simulated records and the campaign's
+store (:mod:`ehf.studies.store`) write through these, so that a crash leaves either the
+old file or the new one, never half of one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import secrets
+from pathlib import Path
+
+
+def fsync_dir(path):
+    """Flush a directory's entries (a rename into it) to disk, where the file system can."""
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass  # some file systems cannot fsync a directory
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def atomic_file(path):
+    """Yield a binary file beside ``path`` (``.NAME.tmp-<random>``); on success fsync it and
+    ``os.replace`` it onto ``path``. On any exception the temporary file is removed and the
+    exception propagates."""
+    path = Path(path)
+    tmp = path.parent / f".{path.name}.tmp-{secrets.token_hex(4)}"
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise

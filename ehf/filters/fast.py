@@ -1,0 +1,439 @@
+"""The compiled engine: the record loop for the CBERS-2 model, compiled with numba.
+
+Each step evaluates the sympy model (``ehf/models/cbers2/_generated.py``) and runs Eqs.
+10-15 in their compiled form, :func:`ehf.core.kernel.step`: the functions of
+:mod:`ehf.core.recursion` written as loops into buffers made once per record. The loop, the
+model's dispatch by variant and the choice of a cache directory are this module's own.
+``tests/test_kernel.py`` holds the kernel equal to :mod:`ehf.core.recursion` step by step, and
+``tests/test_fast.py`` holds whole runs equal to the reference engine.
+
+Importing this module imports numba; ``engine="numpy"`` never imports it.
+
+Compiled code is cached on disk in a directory keyed by the sources it is compiled from
+(so an edit of :mod:`ehf.core.recursion` can never run stale code), under ``$EHF_CACHE_DIR``,
+``$NUMBA_CACHE_DIR`` or the user's cache directory (``~/.cache/ehf``), whichever is
+writable first. Where none is, the kernels compile in every process, with a notice.
+The directories of other sources left beside it are removed once unused for
+:data:`STALE_DAYS` days (:func:`prune_stale`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import os
+import re
+import sys
+import tempfile
+import time
+from collections import namedtuple
+from pathlib import Path
+
+import numpy as np
+import numba
+
+from ehf.models.cbers2 import _generated as gen
+from ehf.core import kernel, loop, recursion
+from ehf.models.cbers2 import Cbers2Model, N_X, N_Y
+from ehf.core.recursion import OK, RunResult
+
+#: Steps per compiled call (:data:`ehf.core.loop.CHUNK`).
+CHUNK = loop.CHUNK
+
+
+# ---------------------------------------------------------------- where the cache lives
+
+def _source_digest():
+    """Hash of everything the kernels are compiled from, and of numba's version."""
+    h = hashlib.sha256(numba.__version__.encode())
+    for module in (recursion, kernel, gen):
+        h.update(Path(module.__file__).read_bytes())
+    h.update(Path(__file__).read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _writable(path):
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=path).close()
+        return True
+    except OSError:
+        return False
+
+
+def cache_dir():
+    """The directory numba's cache of these kernels goes to, or None where none is writable.
+
+    No shared temporary directory is tried: numba loads pickled files from its cache, so
+    the cache must live where only this user writes.
+    """
+    home = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    bases = [os.environ.get("EHF_CACHE_DIR"), os.environ.get("NUMBA_CACHE_DIR"),
+             os.path.join(home, "ehf")]
+    digest = _source_digest()
+    for base in bases:
+        if base and _writable(Path(base) / f"numba-{digest}"):
+            return Path(base) / f"numba-{digest}"
+    return None
+
+
+def cached_njit(loop, name, modules):
+    """``numba.njit(loop)`` with numba's on-disk cache in a directory of its own beside
+    :data:`CACHE_DIR`, keyed by the sources of ``modules`` (the module of ``loop`` and those
+    whose jitable functions it calls), so that an edit to any of them compiles anew.
+
+    The loops of :mod:`ehf.filters.mekf` and :mod:`ehf.filters.ukf` are compiled so; without a writable
+    cache directory (:data:`CACHE_DIR` None) the loop is compiled uncached.
+    """
+    import hashlib
+    from pathlib import Path
+
+    cache = None
+    if CACHE_DIR is not None:
+        h = hashlib.sha256(CACHE_DIR.name.encode())
+        for module in modules:
+            h.update(Path(module.__file__).read_bytes())
+        cache = CACHE_DIR.parent / f"{name}-{h.hexdigest()[:16]}"
+        cache.mkdir(parents=True, exist_ok=True)
+        _mark_used(cache)
+    saved = numba.config.CACHE_DIR
+    if cache is not None:
+        numba.config.CACHE_DIR = str(cache)
+    try:
+        return numba.njit(cache=cache is not None, nogil=True)(loop)
+    finally:
+        numba.config.CACHE_DIR = saved
+
+
+#: Days the compiled code of other sources (another version of ehf, or an edit) may go
+#: unused beside :data:`CACHE_DIR` before :func:`prune_stale` removes it.
+STALE_DAYS = 30
+#: The names this module gives its cache directories: ``numba-<digest>`` and
+#: ``<loop>-<digest>`` (:func:`cached_njit`).
+_CACHE_NAME = re.compile(r"[a-z_]+-[0-9a-f]{16}")
+
+
+def _mark_used(path):
+    """Set a cache directory's time to now: :func:`prune_stale` reads it as its last use."""
+    try:
+        os.utime(path)
+    except OSError:
+        pass
+
+
+def prune_stale(base, keep=(), days=STALE_DAYS):
+    """Remove from ``base`` the cache directories unused for ``days`` days, except ``keep``.
+
+    Every edit or version of ehf compiles into a directory of its own (its name holds a
+    digest of the sources), so without this they pile up, several MB each. Only
+    directories named as this module names them, holding nothing but numba's cache files
+    (``.nbi``, ``.nbc``), are removed; the directories in use are marked as used each time
+    ehf is imported (:func:`_mark_used`), so one that another install still uses stays.
+    Errors are ignored: a cache that cannot be cleaned is only larger. Returns the paths
+    removed.
+    """
+    import shutil
+
+    cutoff = time.time() - days * 86400.0
+    keep = {Path(k).resolve() for k in keep}
+    removed = []
+    try:
+        entries = list(Path(base).iterdir())
+    except OSError:
+        return removed
+    for entry in entries:
+        try:
+            if (not _CACHE_NAME.fullmatch(entry.name) or not entry.is_dir()
+                    or entry.is_symlink() or entry.resolve() in keep
+                    or entry.stat().st_mtime > cutoff):
+                continue
+            if all(f.is_dir() or f.suffix in (".nbi", ".nbc") for f in entry.rglob("*")):
+                shutil.rmtree(entry, ignore_errors=True)
+                removed.append(entry)
+        except OSError:
+            continue
+    return removed
+
+
+def compiled_before():
+    """Whether the record loop's compiled code is already in the cache (no compile wait)."""
+    return CACHE_DIR is not None and any(CACHE_DIR.rglob("fast._record_loop-*.nbi"))
+
+
+CACHE_DIR = cache_dir()
+if CACHE_DIR is not None:
+    _mark_used(CACHE_DIR)
+    prune_stale(CACHE_DIR.parent, keep=[CACHE_DIR])
+if CACHE_DIR is None:
+    print("ehf: note: no writable cache directory (set EHF_CACHE_DIR); the compiled filters "
+          "compile in every process (about 25 s)", file=sys.stderr)
+
+
+def _jit(fn, nrt=True):
+    """``numba.njit`` with the cache in :data:`CACHE_DIR` (none where it is None).
+
+    ``nrt=False`` compiles without reference counting, for functions that only fill
+    buffers they are given (:data:`ehf.core.kernel.jitable` says why)."""
+    if CACHE_DIR is None:
+        return numba.njit(cache=False, nogil=True, _nrt=nrt)(fn)
+    saved = numba.config.CACHE_DIR
+    numba.config.CACHE_DIR = str(CACHE_DIR)    # read once, when the dispatcher is made
+    try:
+        return numba.njit(cache=True, nogil=True, _nrt=nrt)(fn)
+    finally:
+        numba.config.CACHE_DIR = saved
+
+
+# ---------------------------------------------------------------- the compiled pieces
+# The functions of ehf.core.recursion that compiled code calls are registered by ehf.core.kernel.
+
+# The model functions, compiled, and one dispatcher per role that picks the variant by an
+# integer code. The loop calls these globals rather than taking functions as arguments,
+# which would defeat numba's on-disk cache. They are compiled without reference counting,
+# like the step (ehf.core.kernel.jitable), and return their output array: so only functions
+# compiled the same way may call them (a caller that counts references would release the
+# returned array once too often and corrupt the heap).
+KINEMATICS = {"derived": 0, "printed": 1}
+DSS = {"corrected": 0, "printed": 1}
+_f_d, _F_d, _fH_d = (_jit(getattr(gen, n), nrt=False)
+                    for n in ("f_derived", "F_derived", "f_hessians_derived"))
+_f_p, _F_p, _fH_p = (_jit(getattr(gen, n), nrt=False)
+                    for n in ("f_printed", "F_printed", "f_hessians_printed"))
+_h_c, _H_c, _hH_c = (_jit(getattr(gen, n), nrt=False)
+                    for n in ("h_corrected", "H_corrected", "h_hessians_corrected"))
+_h_p, _H_p, _hH_p = (_jit(getattr(gen, n), nrt=False)
+                    for n in ("h_printed", "H_printed", "h_hessians_printed"))
+
+
+@functools.partial(_jit, nrt=False)
+def _model(variant, second, x, u, dt, s, at):
+    """Evaluate f, F, h, H (and their Hessians when ``second``) of the model ``variant``
+    ``(kinematics code, DSS code, omega0)`` at ``x`` into the buffers ``at``
+    (:class:`ehf.core.recursion.ModelAt`).
+
+    The generated functions write every structurally non-zero entry, with no branches, so
+    a caller zeroes the matrices once, when it makes them, not at every step."""
+    kin, dss, omega0 = variant
+    if kin == 0:
+        _f_d(x, u, dt, omega0, at.fx)
+        _F_d(x, u, dt, omega0, at.F)
+    else:
+        _f_p(x, u, dt, omega0, at.fx)
+        _F_p(x, u, dt, omega0, at.F)
+    if dss == 0:
+        _h_c(x, s, at.hx)
+        _H_c(x, s, at.H)
+    else:
+        _h_p(x, s, at.hx)
+        _H_p(x, s, at.H)
+    if second:
+        if kin == 0:
+            _fH_d(x, u, dt, omega0, at.fH)
+        else:
+            _fH_p(x, u, dt, omega0, at.fH)
+        if dss == 0:
+            _hH_c(x, s, at.hH)
+        else:
+            _hH_p(x, s, at.hH)
+
+
+#: A record's per-step inputs as the compiled loops take them: measurements (N, 4), gyro
+#: (N, 3), sun vector (N, 3), sub-step interval (N,), and the step plan of
+#: :func:`ehf.core.recursion.step_plan` (Q scale, sub-steps, gap weight; each (N,)).
+Inputs = namedtuple("Inputs", "Y U S DT QS NSUB GQ")
+#: A filter's weights: Q and R, the gap's rate weight ``Q_gap`` and Eq. 15's ``S_bar``.
+Weights = namedtuple("Weights", "Q Q_gap R S_bar")
+#: The arrays of a :class:`~ehf.core.recursion.RunResult`, as the compiled loop writes them.
+Outputs = namedtuple("Outputs", [f.name for f in dataclasses.fields(RunResult)])
+
+
+@functools.partial(_jit, nrt=False)
+def substep_Q(Qj, QS_j, Q, i, GQ_j, Q_gap):
+    """``Qj = QS_j Q + (2i + 1) GQ_j Q_gap``: sub-step i's process weight
+    (:func:`ehf.core.recursion.step_plan`)."""
+    n = Q.shape[0]
+    for a in range(n):
+        for b in range(n):
+            Qj[a, b] = QS_j * Q[a, b] + (2 * i + 1) * GQ_j * Q_gap[a, b]
+
+
+@functools.partial(_jit, nrt=False)
+def advance(ws, x, P, Pbar, lam):
+    """Take the next state from the step's buffers ``ws`` (loops: cheaper than slices)."""
+    n = x.shape[0]
+    for a in range(n):
+        x[a] = ws.x_next[a]
+        lam[a] = ws.lam_next[a]
+        for b in range(n):
+            P[a, b] = ws.P_next[a, b]
+            Pbar[a, b] = ws.Pbar_next[a, b]
+
+
+def model_buffers(n, m):
+    """Buffers for the model's values at a step (:class:`ehf.core.recursion.ModelAt`), zeroed
+    once (:func:`_model`)."""
+    return recursion.ModelAt(np.empty(n), np.zeros((n, n)), np.zeros((n, n, n)), np.empty(m),
+                             np.zeros((m, n)), np.zeros((m, n, n)))
+
+
+_model_buffers = _jit(model_buffers)
+
+
+@_jit
+def _record_loop(variant, inp, W, CFG, x, P, Pbar, lam, k0, out, info):
+    """One chunk of a record: the model, then :func:`ehf.core.kernel.step`, at every step.
+
+    Step j propagates in ``inp.NSUB[j]`` sub-steps of ``inp.DT[j]`` (the first with the
+    measurement, the others without), each with :func:`substep_Q`'s weight. ``CFG`` is
+    :attr:`ehf.core.recursion.Parameters.config`. The state arrays ``x, P, Pbar, lam`` are
+    advanced in place; the steps are written to ``out`` (:data:`Outputs`). A failure stops
+    the loop with ``info = (status, step, detail, min_eig, gamma_max)``.
+    """
+    n, m = N_X, N_Y
+    cfg = CFG[0]
+    at = _model_buffers(n, m)
+    nothing = np.full(m, np.nan)
+    Qj = np.empty((n, n))
+    ws = kernel.workspace(n, m)
+    for j in range(inp.Y.shape[0]):
+        for i in range(inp.NSUB[j]):
+            substep_Q(Qj, inp.QS[j], W.Q, i, inp.GQ[j], W.Q_gap)
+            y = inp.Y[j] if i == 0 else nothing
+            _model(variant, cfg.second, x, inp.U[j], inp.DT[j], inp.S[j], at)
+            status, detail, min_eig, gamma_max, g, feasible = kernel.step(
+                ws, x, P, Pbar, lam, y, at, Qj, W.R, W.S_bar, cfg)
+            if status != OK:
+                info[0], info[1], info[2], info[3], info[4] = (status, k0 + j, detail, min_eig,
+                                                              gamma_max)
+                return
+            if i == 0:
+                for a in range(n):
+                    out.x_prior[j, a] = x[a]
+                    out.x[j, a] = ws.x_post[a]
+                    out.P_diag[j, a] = ws.PM_inv[a, a]
+                out.eq15_min_eig[j], out.gamma_max[j] = min_eig, gamma_max
+                out.gamma_used[j], out.feasible[j] = g, feasible
+                for a in range(m):
+                    out.innovation[j, a] = ws.y_full[a]
+                    out.rejected[j, a] = ws.rejected[a]
+            advance(ws, x, P, Pbar, lam)
+    info[0], info[1] = OK, k0 + inp.Y.shape[0]
+
+
+def variant_code(model):
+    """The compiled loops' code of a CBERS-2 model variant: ``(kinematics, DSS, omega0)``."""
+    return (KINEMATICS[model.kinematics], DSS[model.dss], float(model.omega0))
+
+
+def weights(parameters, Q_gap):
+    """The :data:`Weights` of ``parameters`` (contiguous, as the compiled loops read them)."""
+    p = parameters
+    return Weights(np.ascontiguousarray(p.Q), np.ascontiguousarray(Q_gap),
+                   np.ascontiguousarray(p.R), np.ascontiguousarray(p.S_bar))
+
+
+def run(model, parameters, state, Y, U, S, DT, q_scale=None, substeps=None, gap_q=None,
+        Q_gap=None, progress=None):
+    """Run a filter on CBERS-2 arrays, compiled.
+
+    Parameters
+    ----------
+    model : ehf.models.cbers2.Cbers2Model
+        The model variant (kinematics, DSS form, orbital rate).
+    parameters : ehf.core.recursion.Parameters
+        The filter (its rung and every parameter), validated.
+    state : ehf.core.recursion.State
+        The initial state.
+    Y, U, S, DT : array_like
+        Measurements (N, 4) with NaN where missing, gyro (N, 3) in deg/s, sun vector (N, 3)
+        and the propagation interval of each sub-step (N,) in s.
+    q_scale : array_like, (N,), optional
+        Step k uses ``q_scale[k] * Q`` (default 1): Q for that step's interval.
+    substeps : array_like of int, (N,), optional
+        Step k propagates in ``substeps[k]`` sub-steps of ``DT[k]`` (default 1), the
+        first with the measurement, the others without: how a gap is bridged.
+    gap_q, Q_gap : array_like, optional
+        Across a bridged gap, sub-step i adds ``(2i + 1) gap_q[k] Q_gap`` to Q, so that
+        over the gap it adds ``(substeps[k] sqrt(gap_q[k]))^2 Q_gap``: the error of an
+        unknown constant rate of variance ``Q_gap`` held for the gap's length
+        (``gap_q[k] = DT[k]^2`` there, 0 elsewhere; default none).
+    progress : callable, optional
+        Called as ``progress(k, N)`` before each chunk of :data:`CHUNK` steps and at the end.
+
+    Returns
+    -------
+    result : ehf.core.recursion.RunResult
+    final : ehf.core.recursion.State
+        The state after the last step.
+
+    Raises
+    ------
+    FilterError
+        Eq. 15 failed under ``infeasible="raise"``, or the filter diverged; the same
+        message as the reference engine.
+    """
+    if not isinstance(model, Cbers2Model):
+        raise ValueError("the compiled engine runs the CBERS-2 model only; use engine='numpy' "
+                         "(ehf.filters) for other models")
+    parameters.check_model(N_X, N_Y)
+    state.check(parameters)
+    Y, U, S, DT = (np.ascontiguousarray(a, dtype=float) for a in (Y, U, S, DT))
+    N = Y.shape[0]
+    QS, NSUB, GQ, Q_gap = recursion.step_plan(q_scale, substeps, N, gap_q, Q_gap, N_X)
+    for name, a, shape in (("Y", Y, (N, N_Y)), ("U", U, (N, 3)), ("S", S, (N, 3)),
+                           ("DT", DT, (N,))):
+        if a.shape != shape:
+            raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
+    out = RunResult.empty(N, N_X, N_Y)
+    x, P, Pbar, lam = (np.array(v, dtype=float) for v in (state.x, state.P, state.Pbar, state.lam))
+    info = np.zeros(5)
+    p = parameters
+    variant, W = variant_code(model), weights(p, Q_gap)
+
+    def chunk(sl):
+        _record_loop(variant, Inputs(Y[sl], U[sl], S[sl], DT[sl], QS[sl], NSUB[sl], GQ[sl]), W,
+                     p.config, x, P, Pbar, lam, state.k + sl.start,
+                     Outputs(*(getattr(out, f)[sl] for f in Outputs._fields)), info)
+        if int(info[0]) != OK:
+            k = int(info[1])
+            loop.raise_with_partial(lambda: recursion.raise_failure(
+                int(info[0]), k, int(info[2]), info[3], p.gamma, info[4]), out, k - state.k)
+
+    loop.in_chunks(N, chunk, progress)
+    return out, recursion.State(x=x, P=P, Pbar=Pbar, lam=lam, k=state.k + N)
+
+
+@functools.partial(_jit, nrt=False)
+def _residual_loop(variant, X, Y, U, S, DT, out_w, out_v, fv, hv):
+    """``w_k = x_k+1 - f(x_k, u_k)`` and ``v_k = y_k - h(x_k)`` along the states X
+    (``fv``, ``hv``: scratch of n and m)."""
+    n, m = N_X, N_Y
+    kin, dss, omega0 = variant
+    for j in range(X.shape[0]):
+        if kin == 0:
+            _f_d(X[j], U[j], DT[j], omega0, fv)
+        else:
+            _f_p(X[j], U[j], DT[j], omega0, fv)
+        if dss == 0:
+            _h_c(X[j], S[j], hv)
+        else:
+            _h_p(X[j], S[j], hv)
+        last = j + 1 == X.shape[0]      # w_N-1 reaches no estimation error
+        for a in range(n):              # loops: an array expression allocates at every step
+            out_w[j, a] = 0.0 if last else X[j + 1, a] - fv[a]
+        for a in range(m):
+            out_v[j, a] = Y[j, a] - hv[a]
+
+
+def disturbances(model, truth, Y, U, S, DT):
+    """The disturbances a record's truth implies under the model: ``(w, v)``, each (N, .).
+
+    ``w_k = x_k+1 - f(x_k, u_k)`` (0 for the last step) and ``v_k = y_k - h(x_k)`` (NaN
+    where y is missing): the process and measurement disturbances of Eq. 6, model error
+    included, as :func:`ehf.studies.guarantee.disturbances` computes them in Python.
+    """
+    X, Y, U, S, DT = (np.ascontiguousarray(a, dtype=float) for a in (truth, Y, U, S, DT))
+    w, v = np.empty_like(X), np.empty_like(Y)
+    _residual_loop(variant_code(model), X, Y, U, S, DT, w, v, np.empty(N_X), np.empty(N_Y))
+    return w, v

@@ -1,0 +1,449 @@
+"""The multiplicative extended Kalman filter (MEKF) for CBERS-2: quaternion attitude, no small angles.
+
+The spacecraft-attitude standard (Lefferts, Markley & Shuster, "Kalman filtering for
+spacecraft attitude estimation", JGCD 5(5), 1982; Markley & Crassidis, *Fundamentals of
+Spacecraft Attitude Determination and Control*, 2014, ch. 6), fed the same gyro, DSS and
+IRES data as the Euler-angle filters and reported in their coordinates.
+
+What it estimates
+-----------------
+* The attitude as a unit quaternion ``q`` of the body with respect to the *orbital* frame
+  (the frame of Eq. 17 and of the state of :mod:`ehf.models.cbers2`), with the attitude matrix
+  ``A(q) = (q4^2 - |e|^2) I + 2 e e^T - 2 q4 [e x]`` (Markley & Crassidis' convention,
+  vector part ``e`` first, scalar ``q4`` last; ``A(p (x) q) = A(p) A(q)``).
+* The gyro biases ``eps`` (deg/h), as the other filters.
+* The filter's state of uncertainty is the six-component error ``(a, db)``: the attitude
+  error ``a`` (deg), with true attitude ``A = R(a) A(q_hat)``, ``R(a) = exp(-[a x])`` (a
+  rotation vector, in the body frame), and the bias error ``db`` (deg/h). ``P`` is the
+  covariance of ``(a, db)``.
+
+Model (``ehf.models.cbers2.derivation``, generated into ``ehf/models/cbers2/_generated_mekf.py``)
+--------------------------------------------------------------------
+* **Propagation, exact for rates constant over the sample.** With ``w = g - eps`` the gyro
+  rate w.r.t. inertial space (deg/s) and ``w_oi = [0, -omega0, 0]`` the orbital frame's rate
+  in itself: ``A_k+1 = exp(-[w dt x]) A_k exp([w_oi dt x])``, i.e.
+  ``q_k+1 = dq(w dt) (x) q_k (x) dq(-w_oi dt)``. No angle is assumed small; the node
+  precession of the orbit plane is left out, as Eq. 16 leaves it out.
+* **Error dynamics** (derived with sympy, :func:`ehf.models.cbers2.derivation.mekf_error_dynamics`):
+  ``da/dt = -[w x] a - db``, ``d(db)/dt = 0``; ``F = I + dt A`` over one sample.
+* **Measurements**: Eq. 17's geometry written with the attitude matrix, exact: DSS1 and
+  DSS2 from the body-frame sun vector ``A(q) s``, the IRES as the exact 3-2-1 roll and
+  pitch of ``A(q)``. ``H`` is the Jacobian in ``(a, db)`` at zero error.
+* **Update** with the available rows (NaN = missing), the innovation gate of the EKF
+  (a row beyond ``gate`` predicted standard deviations ``sqrt(H P H^T + R)_ii`` is dropped
+  and flagged), the Joseph form for P, then the multiplicative reset
+  ``q <- dq(a) (x) q``, ``eps <- eps + db`` (P is not changed by the reset, to first order).
+* **Weights**: the same P0, Q, R as the other filters (``ehf.runs.options.Options``). Q's angle
+  part (gyro angle random walk) is white noise on the body rate, which is exactly where it
+  acts on ``a``; P0 is given for the Euler angles and mapped to ``a`` at x0 with the
+  inverse of the Euler Jacobian (the identity at x0 = 0). ``Q_gap`` (a bridged gap) is
+  added to ``a`` as given.
+
+What it reports, so that it lines up with the others
+-----------------------------------------------------
+``RunResult.x`` holds the filtered 3-2-1 Euler angles of ``A(q)`` (deg) and the biases
+(deg/h); ``x_prior`` the predicted ones. ``P_diag`` is the diagonal of ``T P T^T`` with
+``T = blockdiag(E, I)`` and ``E = d(phi, theta, psi)/da`` at the estimate: the attitude
+error covariance mapped to Euler-angle covariance to first order (exact in the limit of
+small errors; it grows without bound near theta = +-90 deg, where the Euler angles are
+singular and the MEKF is not). The Eq. 15 columns are those of a Kalman filter, as for
+:mod:`ehf.filters.ukf`.
+
+Engines: the same functions run in Python (``engine="numpy"``, the reference, about 0.3 ms
+per step) or compiled with numba (``engine="numba"``, :func:`compiled_loop`);
+``tests/test_mekf.py`` checks that they agree.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+from ehf.models.cbers2 import _generated_mekf as gen
+from ehf.core import loop as record_loop, recursion
+from ehf.models.cbers2 import OMEGA0
+from ehf.core.recursion import Parameters, RunResult
+
+__all__ = ["MekfState", "run", "step", "quat_multiply", "quat_from_rotation",
+           "quat_from_euler", "attitude_matrix", "euler_from_matrix", "euler_transform"]
+
+DEG = math.pi / 180.0
+#: Status codes of :func:`kernel`: the one table of :mod:`ehf.core.recursion` (its NOT_PD is the
+#: innovation covariance's, the only factor it takes).
+OK, NOT_PD, NON_FINITE = recursion.OK, recursion.NOT_PD, recursion.NON_FINITE
+
+# The functions below are written so that numba can compile them as they are (no np.ix_,
+# no einsum, explicit loops for row selection): the numpy engine runs them in Python, the
+# compiled engine (:func:`compiled_loop`) compiles the very same functions.
+
+
+def quat_multiply(p, q):
+    """``p (x) q`` with ``A(p (x) q) = A(p) A(q)`` (vector part first, scalar last)."""
+    out = np.empty(4)
+    out[:3] = p[3] * q[:3] + q[3] * p[:3] - np.cross(p[:3], q[:3])
+    out[3] = p[3] * q[3] - (p[0] * q[0] + p[1] * q[1] + p[2] * q[2])
+    return out
+
+
+def quat_from_rotation(a):
+    """Quaternion of the rotation vector ``a`` (rad, 3 floats): ``A(dq(a)) = exp(-[a x])``."""
+    angle = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    out = np.empty(4)
+    if angle < 1e-8:                      # sin(x/2)/x to second order
+        c = 0.5 * (1.0 - angle * angle / 24.0)
+    else:
+        c = math.sin(0.5 * angle) / angle
+    for i in range(3):
+        out[i] = c * a[i]
+    out[3] = math.cos(0.5 * angle)
+    return out
+
+
+def attitude_matrix(q):
+    """``A(q)`` (orbital -> body) of a unit quaternion."""
+    e1, e2, e3, q4 = q[0], q[1], q[2], q[3]
+    d = q4 * q4 - (e1 * e1 + e2 * e2 + e3 * e3)
+    C = np.empty((3, 3))
+    C[0, 0] = d + 2 * e1 * e1
+    C[0, 1] = 2 * (e1 * e2 + q4 * e3)
+    C[0, 2] = 2 * (e1 * e3 - q4 * e2)
+    C[1, 0] = 2 * (e2 * e1 - q4 * e3)
+    C[1, 1] = d + 2 * e2 * e2
+    C[1, 2] = 2 * (e2 * e3 + q4 * e1)
+    C[2, 0] = 2 * (e3 * e1 + q4 * e2)
+    C[2, 1] = 2 * (e3 * e2 - q4 * e1)
+    C[2, 2] = d + 2 * e3 * e3
+    return C
+
+
+def euler_from_matrix(C):
+    """Exact 3-2-1 angles (deg) of ``C = R1(phi) R2(theta) R3(psi)``."""
+    s = min(1.0, max(-1.0, C[0, 2]))
+    out = np.empty(3)
+    out[0] = math.atan2(C[1, 2], C[2, 2]) / DEG
+    out[1] = -math.asin(s) / DEG
+    out[2] = math.atan2(C[0, 1], C[0, 0]) / DEG
+    return out
+
+
+def euler_transform(C):
+    """``T = blockdiag(E, I)`` (6x6), ``E = d(phi, theta, psi)/da`` at ``C`` (generated)."""
+    T = np.eye(6)
+    E = np.zeros((3, 3))
+    gen.mekf_E(C, E)
+    T[:3, :3] = E
+    return T
+
+
+def _select(rows, y, hx, H_full, R):
+    """The residuals, H rows and R block of the measurement ``rows``."""
+    n = rows.size
+    res, H, Rr = np.empty(n), np.empty((n, 6)), np.empty((n, n))
+    for i in range(n):
+        res[i] = y[rows[i]] - hx[rows[i]]
+        H[i] = H_full[rows[i]]
+        for j in range(n):
+            Rr[i, j] = R[rows[i], rows[j]]
+    return res, H, Rr
+
+
+def kernel(q, b, P, y, u, dt, s, omega0, Qk, R, gate):
+    """One MEKF step on arrays (the equations of the module docstring).
+
+    Returns ``(status, q_next, b_post, P_next, x_post, P_diag, y_res, rejected)``; status
+    :data:`OK`, :data:`NOT_PD` (the innovation covariance has no Cholesky factor) or
+    :data:`NON_FINITE`.
+    """
+    m = y.size
+    rejected = np.zeros(m, dtype=np.bool_)
+    y_res = np.full(m, np.nan)
+    rows = recursion.available_rows(y)
+    C = attitude_matrix(q)
+    q_post, b_post, P_post = q.copy(), b.copy(), P.copy()
+    if rows.size > 0:
+        sb = C @ s
+        hx = gen.mekf_h(sb, C, np.empty(m))
+        H_full = gen.mekf_H(sb, C, np.zeros((m, 6)))
+        res, H, Rr = _select(rows, y, hx, H_full, R)
+        if gate < np.inf:
+            S = H @ P @ H.T + Rr
+            rows = rows[recursion.gated(rows, res, np.diag(S).copy(), gate, rejected)]
+            res, H, Rr = _select(rows, y, hx, H_full, R)
+        if rows.size > 0:
+            S = H @ P @ H.T + Rr
+            L, ok = recursion.cholesky(0.5 * (S + S.T))
+            if not ok:
+                return (NOT_PD, q, b, P, np.full(6, np.nan), np.full(6, np.nan), y_res,
+                        rejected)
+            K = P @ np.ascontiguousarray(H.T) @ recursion.spd_inverse_from_factor(
+                recursion.tril_inverse(L))
+            dx = K @ res
+            IKH = np.eye(6) - K @ H
+            P_post = IKH @ P @ np.ascontiguousarray(IKH.T) + K @ Rr @ np.ascontiguousarray(K.T)
+            P_post = 0.5 * (P_post + P_post.T)                 # Joseph form, symmetrised
+            q_post = quat_multiply(quat_from_rotation(DEG * dx[:3]), q)
+            q_post = q_post / math.sqrt(q_post @ q_post)      # multiplicative reset
+            b_post = b + dx[3:]
+            for i in range(rows.size):
+                y_res[rows[i]] = res[i]
+            C = attitude_matrix(q_post)
+    T = euler_transform(C)
+    x_post = np.empty(6)
+    x_post[:3] = euler_from_matrix(C)
+    x_post[3:] = b_post
+    TP = T @ P_post
+    P_diag = np.empty(6)
+    for i in range(6):
+        P_diag[i] = TP[i] @ T[i]
+    # Prediction: exact quaternion kinematics for rates constant over dt.
+    w = DEG * (u - b_post / 3600.0)                          # rad/s, body w.r.t. inertial
+    orbit = np.zeros(3)
+    orbit[1] = omega0 * dt                                   # -w_oi dt, w_oi = -omega0 y_o
+    q_next = quat_multiply(quat_multiply(quat_from_rotation(w * dt), q_post),
+                           quat_from_rotation(orbit))
+    q_next = q_next / math.sqrt(q_next @ q_next)
+    F = gen.mekf_F(u, b_post, dt, np.zeros((6, 6)))
+    P_next = F @ P_post @ np.ascontiguousarray(F.T) + Qk
+    P_next = 0.5 * (P_next + P_next.T)
+    finite = np.all(np.isfinite(q_next)) and np.all(np.isfinite(P_next)) and \
+        np.all(np.isfinite(x_post))
+    return (OK if finite else NON_FINITE, q_next, b_post, P_next, x_post, P_diag, y_res,
+            rejected)
+
+
+def quat_from_euler(angles):
+    """Quaternion of ``C = R1(phi) R2(theta) R3(psi)`` for 3-2-1 angles in deg."""
+    phi, theta, psi = (DEG * float(v) for v in angles)
+    q = quat_from_rotation(np.array([phi, 0.0, 0.0]))
+    q = quat_multiply(q, quat_from_rotation(np.array([0.0, theta, 0.0])))
+    return quat_multiply(q, quat_from_rotation(np.array([0.0, 0.0, psi])))
+
+
+@dataclass(frozen=True)
+class MekfState:
+    """The MEKF between steps: predicted quaternion ``q``, biases ``b`` (deg/h), the
+    covariance ``P`` of the error ``(a, db)`` (deg, deg/h) and the step index ``k``."""
+
+    q: np.ndarray
+    b: np.ndarray
+    P: np.ndarray
+    k: int = 0
+
+    @classmethod
+    def initial(cls, x0, P0):
+        """From the Euler-angle initial estimate ``x0`` and its P0 (as the other filters)."""
+        x0 = recursion.finite_array(x0, "x0")
+        if x0.shape != (6,):
+            raise ValueError(f"x0 must have 6 values (phi theta psi in deg, biases in deg/h), "
+                             f"got shape {x0.shape}")
+        P0 = recursion.symmetric(P0, 6, "P0")
+        q = quat_from_euler(x0[:3])
+        Ti = np.linalg.inv(euler_transform(attitude_matrix(q)))
+        return cls(q=q, b=x0[3:].copy(), P=Ti @ P0 @ Ti.T)
+
+    @classmethod
+    def from_state(cls, state):
+        """From an :class:`ehf.core.recursion.State` (what ``Options.initial_state`` makes)."""
+        return cls.initial(state.x, state.P)
+
+    def euler(self):
+        """The state in the others' coordinates: 3-2-1 angles (deg) and biases (deg/h)."""
+        return np.concatenate([euler_from_matrix(attitude_matrix(self.q)), self.b])
+
+
+def _check(parameters, state):
+    if not isinstance(parameters, Parameters):
+        raise ValueError(f"parameters must be an ehf.core.recursion.Parameters, got "
+                         f"{type(parameters).__name__}")
+    if parameters.hinf:
+        raise ValueError("the MEKF is a Kalman filter: parameters must be those of an EKF "
+                         "(hinf=False)")
+    parameters.check_model(6, 4)
+    if not isinstance(state, MekfState):
+        raise ValueError(f"state must be an MekfState, got {type(state).__name__}")
+
+
+def step(parameters, state, y, u, dt, s, omega0=OMEGA0, q_scale=1.0, Q_extra=0.0):
+    """One MEKF step: update the predicted ``state`` with ``y_k``, then predict step k+1.
+
+    Parameters
+    ----------
+    parameters : ehf.core.recursion.Parameters
+        Q, R and the gate (an EKF's).
+    state : MekfState
+    y : ndarray, (4,)
+        dss1, dss2, ires_roll, ires_pitch (deg), NaN where missing.
+    u : ndarray, (3,)
+        Gyro (deg/s), the mean rate over the interval.
+    dt : float
+        Interval to the next step, s.
+    s : ndarray, (3,)
+        Unit sun vector in the orbital frame.
+    omega0 : float
+        Orbital rate, rad/s.
+    q_scale, Q_extra : float, float or ndarray
+        The step's process weight is ``q_scale Q + Q_extra``.
+
+    Returns
+    -------
+    tuple
+        ``(new_state, x_post, P_post_diag, y_res, rejected)`` with ``x_post`` and the
+        diagonal of the covariance in the Euler coordinates (module docstring).
+    """
+    p, k = parameters, state.k
+    y = np.asarray(y, dtype=float)
+    if y.shape != (p.m,) or np.any(np.isinf(y)):
+        raise ValueError(f"step {k}: y must be {p.m} finite values or NaN, got {y}")
+    Qk = q_scale * p.Q + Q_extra
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        status, q, b, P, x_post, P_diag, y_res, rejected = kernel(
+            state.q, state.b, state.P, y, np.asarray(u, dtype=float), float(dt),
+            np.asarray(s, dtype=float), float(omega0), np.ascontiguousarray(Qk, dtype=float),
+            p.R, p.gate)
+    _raise(status, k)
+    return MekfState(q=q, b=b, P=P, k=k + 1), x_post, P_diag, y_res, rejected
+
+
+def _raise(status, k):
+    """The FilterError of a status code of :func:`kernel` at step k (nothing for OK)."""
+    if status != OK:
+        recursion.raise_failure(status, k, recursion.INNOVATION_MATRIX, np.nan, 0.0, np.nan)
+
+
+def _loop(inp, W, gate, omega0, q, b, P, out, info):
+    """The record loop: :func:`kernel` at every (sub-)step of the record ``inp``
+    (:data:`ehf.filters.fast.Inputs`) with the weights ``W`` (:data:`ehf.filters.fast.Weights`), writing
+    ``out`` (:data:`ehf.filters.fast.Outputs`); stops at a failure with ``info = (status, step)``.
+    ``q, b, P`` are advanced in place."""
+    nothing = np.full(inp.Y.shape[1], np.nan)
+    for j in range(inp.Y.shape[0]):
+        for i in range(inp.NSUB[j]):
+            Qj = inp.QS[j] * W.Q + (2 * i + 1) * inp.GQ[j] * W.Q_gap
+            y = inp.Y[j] if i == 0 else nothing
+            if i == 0:
+                out.x_prior[j, :3] = euler_from_matrix(attitude_matrix(q))
+                out.x_prior[j, 3:] = b
+            status, q_n, b_n, P_n, x_post, P_diag, y_res, rejected = kernel(
+                q, b, P, y, inp.U[j], inp.DT[j], inp.S[j], omega0, Qj, W.R, gate)
+            if status != OK:
+                info[0], info[1] = status, j
+                return
+            if i == 0:
+                out.x[j] = x_post
+                out.P_diag[j] = P_diag
+                out.innovation[j] = y_res
+                out.rejected[j] = rejected
+            q[:] = q_n
+            b[:] = b_n
+            P[:] = P_n
+    info[0], info[1] = OK, inp.Y.shape[0]
+
+
+_COMPILED = []
+
+
+def compiled_loop():
+    """:func:`_loop` compiled with numba (the same functions; built once per process).
+
+    The compiled code is cached beside :mod:`ehf.filters.fast`'s, in a directory keyed by the
+    sources it is compiled from (this module, the generated model and :mod:`ehf.core.recursion`).
+    """
+    if _COMPILED:
+        return _COMPILED[0]
+    from numba.extending import register_jitable
+
+    from ehf.filters import fast                     # the compiled overloads of ehf.core.recursion
+
+    for fn in (gen.mekf_h, gen.mekf_H, gen.mekf_E, gen.mekf_F, quat_multiply,
+               quat_from_rotation, attitude_matrix, euler_from_matrix, euler_transform,
+               _select, kernel):
+        register_jitable(nogil=True)(fn)
+    loop = fast.cached_njit(_loop, "mekf", (gen, recursion, sys.modules[__name__]))
+    _COMPILED.append(loop)
+    return loop
+
+
+def run(parameters, state, ys, us, dts, ss, omega0=OMEGA0, q_scale=None, substeps=None,
+        gap_q=None, Q_gap=None, progress=None, *, engine="numpy"):
+    """Run the MEKF over a record; the contract of :func:`ehf.filters.run`.
+
+    Parameters
+    ----------
+    parameters : ehf.core.recursion.Parameters
+        ``Parameters(Q=Q, R=R, gate=gate)`` (an EKF's; ``hinf=True`` is refused).
+    state : MekfState or ehf.core.recursion.State
+        The initial state; an Euler-angle ``State`` is converted (:meth:`MekfState.from_state`).
+    ys : array_like, (N, 4)
+        Measurements, NaN where missing.
+    us, ss : array_like, (N, 3)
+        Gyro (deg/s) and sun vector (orbital frame) of each step.
+    dts : array_like, (N,)
+        Interval of each (sub-)step, s.
+    q_scale, substeps, gap_q, Q_gap : array_like, optional
+        As :func:`ehf.filters.run` (:func:`ehf.core.recursion.step_plan`).
+    progress : callable, optional
+        ``progress(k, N)`` about every 2 % of the record and at the end (numpy engine;
+        the compiled one reports every 4096 steps).
+    engine : {"numpy", "numba"}
+        The same functions run in Python or compiled (:func:`compiled_loop`).
+
+    Returns
+    -------
+    result : ehf.core.recursion.RunResult
+        In the Euler coordinates of the other filters (module docstring).
+    final : MekfState
+
+    Raises
+    ------
+    FilterError
+        The filter diverged; ``exc.partial`` holds the steps before the failing one.
+    """
+    if isinstance(state, recursion.State):
+        state = MekfState.from_state(state)
+    _check(parameters, state)
+    ys, _, _, q_scale, substeps, gap_q, Q_gap = recursion.record_inputs(
+        parameters, ys, None, None, q_scale, substeps, gap_q, Q_gap)
+    N = ys.shape[0]
+    us = recursion.finite_array(us, "us").reshape(N, 3)
+    ss = recursion.finite_array(ss, "ss").reshape(N, 3)
+    dts = recursion.finite_array(dts, "dts").reshape(N)
+    out = RunResult.kalman(N, 6, 4)
+    if engine == "numba":
+        compiled = compiled_loop()
+        q, b, P = state.q.copy(), state.b.copy(), np.array(state.P)
+        info = np.zeros(2, dtype=np.int64)
+        from ehf.filters import fast
+        W = fast.weights(parameters, Q_gap)
+        Y, U, DT, S = (np.ascontiguousarray(a) for a in (ys, us, dts, ss))
+
+        def chunk(sl):
+            compiled(fast.Inputs(Y[sl], U[sl], S[sl], DT[sl], q_scale[sl], substeps[sl],
+                                 gap_q[sl]), W, float(parameters.gate), float(omega0), q, b, P,
+                     fast.Outputs(*(getattr(out, f)[sl] for f in fast.Outputs._fields)), info)
+            if info[0] != OK:
+                k = state.k + sl.start + int(info[1])
+                record_loop.raise_with_partial(lambda: _raise(int(info[0]), k), out,
+                                               k - state.k)
+
+        record_loop.in_chunks(N, chunk, progress)
+        return out, MekfState(q=q, b=b, P=P, k=state.k + N)
+    elif engine != "numpy":
+        raise ValueError(f"engine must be 'numpy' or 'numba', got {engine!r}")
+    nothing = np.full(4, np.nan)
+    now = [state]
+
+    def first(k):
+        out.x_prior[k] = now[0].euler()
+        now[0], out.x[k], out.P_diag[k], out.innovation[k], out.rejected[k] = step(
+            parameters, now[0], ys[k], us[k], dts[k], ss[k], omega0, q_scale[k],
+            gap_q[k] * Q_gap)
+
+    def rest(k, i):
+        now[0] = step(parameters, now[0], nothing, us[k], dts[k], ss[k], omega0, q_scale[k],
+                      (2 * i + 1) * gap_q[k] * Q_gap)[0]
+
+    record_loop.drive(N, substeps, out, first, rest, progress)
+    return out, now[0]

@@ -1,0 +1,167 @@
+"""CBERS-2: its vocabulary (state, units, sensors, geometry, noise) and the numeric model.
+
+Everything that names or sizes something of the satellite lives here, once: the model,
+the simulator, the loader, the tuning and the figures read it from this module.
+The model functions of Eqs. 16-17 come from ``ehf/models/cbers2/_generated.py``, which
+``ehf.models.cbers2.derivation`` writes from the sympy model; importing this module needs numpy only.
+
+Units: state ``x = [phi, theta, psi, eps_x, eps_y, eps_z]`` in deg and deg/h; gyro
+outputs ``u = [g_x, g_y, g_z]`` in deg/s; ``dt`` in s; ``s`` the unit sun vector in the
+orbital frame; measurements ``y = [dss1, dss2, ires_roll, ires_pitch]`` in deg.
+
+Examples
+--------
+>>> from ehf import cbers2
+>>> m = cbers2.model()
+>>> m.F([0, 0, 0, 5.76, 4.64, 2.68], [0, -0.0598, 0], 0.5).shape
+(6, 6)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ehf.models.cbers2 import _generated as gen
+
+MU_EARTH = 398600.4418          # km^3/s^2
+R_EARTH = 6378.137              # km, equatorial
+ALTITUDE = 778.0                # km, CBERS-2 circular orbit
+SEMI_MAJOR_AXIS = R_EARTH + ALTITUDE
+#: Orbital rate of the circular 778 km orbit, rad/s (about 1.0429e-3; period 100.4 min).
+OMEGA0 = math.sqrt(MU_EARTH / SEMI_MAJOR_AXIS**3)
+
+#: The state, its units and its symbols: attitude (3-2-1 Euler angles of the body w.r.t. the
+#: orbital frame) in deg, gyro biases in deg/h.
+STATE = ("phi", "theta", "psi", "eps_x", "eps_y", "eps_z")
+STATE_UNITS = ("deg", "deg", "deg", "deg/h", "deg/h", "deg/h")
+UNITS = dict(zip(STATE, STATE_UNITS))
+SYMBOLS = dict(zip(STATE, (r"$\phi$", r"$\theta$", r"$\psi$", r"$\varepsilon_x$",
+                           r"$\varepsilon_y$", r"$\varepsilon_z$")))
+#: The measurements of Eq. 17, all in deg: two DSS angles, IRES roll and pitch.
+MEASUREMENTS = ("dss1", "dss2", "ires_roll", "ires_pitch")
+#: The gyro outputs (deg/s) and the sun vector in the orbital frame (unit).
+GYRO = ("gx", "gy", "gz")
+SUN = ("s0x", "s0y", "s0z")
+N_X, N_Y = 6, 4
+
+#: Model variants: Eq. 16 derived from the 3-2-1 kinematics or as printed; Eq. 17 with the
+#: first-order sun vector or as printed (``docs/model.md``).
+KINEMATICS = ("derived", "printed")
+DSS_FORMS = ("corrected", "printed")
+
+# The sensor geometry of Eq. 17. DSS1 reads arctan(-s_y / (s_x cos 60 + s_z cos 150)), so its
+# boresight makes 60 deg with x_b and 150 deg with z_b; DSS2 reads 24 + arctan(s_x / s_z),
+# a head canted 24 deg about y_b. Angles in whole degrees, so sympy keeps them exact.
+DSS1_AXIS_ANGLES = (60, 150)
+DSS2_CANT = 24
+DSS1_BORESIGHT = np.array([math.cos(math.radians(DSS1_AXIS_ANGLES[0])), 0.0,
+                           math.cos(math.radians(DSS1_AXIS_ANGLES[1]))])
+DSS2_BORESIGHT = np.array([math.sin(math.radians(DSS2_CANT)), 0.0,
+                           -math.cos(math.radians(DSS2_CANT))])
+
+#: Sensor noise of CBERS-2-class sensors, assumed (the specifications are not public;
+#: ``data/README.md``): DSS and IRES noise in deg, gyro angle random walk in deg/sqrt(h),
+#: bias rate random walk in deg/h/sqrt(h). The simulator's defaults and the default tuning.
+NOISE = {"dss_sigma": 0.05, "ires_sigma": 0.08, "gyro_arw": 0.05, "bias_rrw": 0.02}
+
+
+def dss_angles(sb):
+    """Exact DSS1 and DSS2 readings (deg) for body-frame sun vectors ``sb`` (N, 3), Eq. 17."""
+    sb = np.asarray(sb, dtype=float)
+    y1 = np.degrees(np.arctan(-sb[:, 1] / (sb @ DSS1_BORESIGHT)))
+    y2 = DSS2_CANT + np.degrees(np.arctan(sb[:, 0] / sb[:, 2]))
+    return y1, y2
+
+
+def _vector(v, n, name):
+    a = np.asarray(v, dtype=float)
+    if a.shape != (n,):
+        raise ValueError(f"{name} must have shape ({n},), got {a.shape}")
+    return a
+
+
+@dataclass(frozen=True)
+class Cbers2Model:
+    """Eqs. 16-17 for one choice of kinematics and DSS form.
+
+    Use :func:`model` to build one. Every method takes 1-D arrays and returns a new
+    array; the Hessians are stacked along the first axis (``[i]`` is ``d2(.)_i/dx2``).
+
+    Attributes
+    ----------
+    kinematics : {"derived", "printed"}
+        Eq. 16 as derived from the 3-2-1 kinematics (default) or as printed.
+    dss : {"corrected", "printed"}
+        Eq. 17 with the first-order sun vector (default) or as printed.
+    omega0 : float
+        Orbital rate, rad/s.
+    """
+
+    kinematics: str = KINEMATICS[0]
+    dss: str = DSS_FORMS[0]
+    omega0: float = OMEGA0
+    n: int = N_X
+    m: int = N_Y
+
+    def __post_init__(self):
+        if self.kinematics not in KINEMATICS:
+            raise ValueError(f"kinematics must be one of {KINEMATICS}, got {self.kinematics!r}")
+        if self.dss not in DSS_FORMS:
+            raise ValueError(f"dss must be one of {DSS_FORMS}, got {self.dss!r}")
+        if not (math.isfinite(self.omega0) and self.omega0 > 0):
+            raise ValueError(f"omega0 must be a positive rate in rad/s, got {self.omega0!r}")
+        k, d = self.kinematics, self.dss
+        for name, fn in (("_f", f"f_{k}"), ("_F", f"F_{k}"), ("_fH", f"f_hessians_{k}"),
+                         ("_h", f"h_{d}"), ("_H", f"H_{d}"), ("_hH", f"h_hessians_{d}")):
+            object.__setattr__(self, name, getattr(gen, fn))
+
+    def f(self, x, u, dt):
+        """Discrete map of Eq. 16, ``x_{k+1} = f(x_k, u_k)`` over ``dt`` seconds -> (6,)."""
+        return self._f(_vector(x, 6, "x"), _vector(u, 3, "u"), float(dt), self.omega0,
+                       np.empty(6))
+
+    def F(self, x, u, dt):
+        """Jacobian ``df/dx`` -> (6, 6)."""
+        return self._F(_vector(x, 6, "x"), _vector(u, 3, "u"), float(dt), self.omega0,
+                       np.zeros((6, 6)))
+
+    def f_hessians(self, x, u, dt):
+        """Hessians ``d2f_i/dx2`` -> (6, 6, 6)."""
+        return self._fH(_vector(x, 6, "x"), _vector(u, 3, "u"), float(dt), self.omega0,
+                        np.zeros((6, 6, 6)))
+
+    def h(self, x, s):
+        """Measurements of Eq. 17 (deg) for the sun vector ``s`` -> (4,)."""
+        return self._h(_vector(x, 6, "x"), _vector(s, 3, "s"), np.empty(4))
+
+    def H(self, x, s):
+        """Jacobian ``dh/dx`` -> (4, 6)."""
+        return self._H(_vector(x, 6, "x"), _vector(s, 3, "s"), np.zeros((4, 6)))
+
+    def h_hessians(self, x, s):
+        """Hessians ``d2h_i/dx2`` -> (4, 6, 6)."""
+        return self._hH(_vector(x, 6, "x"), _vector(s, 3, "s"), np.zeros((4, 6, 6)))
+
+
+def model(dss=DSS_FORMS[0], kinematics=KINEMATICS[0], omega0=OMEGA0):
+    """The CBERS-2 model of Eqs. 16-17.
+
+    Parameters
+    ----------
+    dss : {"corrected", "printed"}
+        Third sun-vector component of Eq. 17: ``S0z - phi S0y + theta S0x`` (first-order
+        rotation, default) or ``S0z - phi S0y - theta S0z`` as printed in the paper.
+    kinematics : {"derived", "printed"}
+        Eq. 16 from the first-order 3-2-1 kinematics (default) or as printed; see
+        ``ehf.models.cbers2.derivation``.
+    omega0 : float
+        Orbital rate in rad/s (default: circular orbit at 778 km).
+
+    Returns
+    -------
+    Cbers2Model
+    """
+    return Cbers2Model(kinematics=kinematics, dss=dss, omega0=float(omega0))

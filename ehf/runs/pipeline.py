@@ -1,0 +1,448 @@
+"""Orchestration: a record and :class:`~ehf.runs.options.Options` in, estimates and metrics out.
+
+A record (a frame of the :mod:`ehf.data` schema) becomes the arrays the filters take
+(:func:`arrays`); each filter runs on them with the chosen engine (:func:`run_arrays`):
+the compiled loop of :mod:`ehf.filters.fast` or the reference driver of :mod:`ehf.filters`, both
+on the same :mod:`ehf.core.recursion`. :func:`compare` runs several filters and scores them
+with :mod:`ehf.runs.metrics`.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import warnings
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from ehf import data
+from ehf.filters import extended as reference, registry
+from ehf.models.cbers2 import tuning
+from ehf.runs import energy as eq6, metrics
+from ehf.models.cbers2 import GYRO, MEASUREMENTS, STATE, SUN
+from ehf.runs.options import ENGINES, GAMMA_MAX, Options
+from ehf.core.recursion import FilterError
+
+ESTIMATE_COLUMNS = (("t", "filter") + STATE + tuple(f"P_{s}" for s in STATE) + ("feasible",))
+
+
+@dataclass
+class Arrays:
+    """A record as the arrays the filters take (one row per sample).
+
+    Step k propagates from ``t[k]`` to ``t[k+1]`` in ``substeps[k]`` sub-steps of ``dt[k]``
+    each (one, except across a gap), with Q scaled to each sub-step's interval: the
+    filters' Q is for the nominal interval ``dt_nominal``, the record's median.
+    """
+
+    t: np.ndarray
+    y: np.ndarray        # (N, 4) dss1, dss2, ires_roll, ires_pitch; NaN = missing
+    u: np.ndarray        # (N, 3) gyro, deg/s
+    s: np.ndarray        # (N, 3) sun vector, orbital frame
+    dt: np.ndarray       # (N,) interval of each sub-step, s
+    truth: np.ndarray | None  # (N, 6) or None
+    substeps: np.ndarray | None = None  # (N,) sub-steps of each step; None: one each
+    dt_nominal: float | None = None     # the interval Q is for; None: the median of dt
+    time: data.TimeReport | None = None
+
+    def __post_init__(self):
+        if self.substeps is None:
+            self.substeps = np.ones(len(self.t), dtype=np.int64)
+        if self.dt_nominal is None:
+            self.dt_nominal = float(np.median(self.dt))
+
+    @property
+    def q_scale(self):
+        """Q of each step relative to Q of the nominal interval."""
+        return self.dt / self.dt_nominal
+
+    @property
+    def gap_q(self):
+        """The weight of ``Q_gap`` of each step: ``dt^2`` across a bridged gap, else 0
+        (:func:`ehf.core.recursion.step_plan`)."""
+        return np.where(self.substeps > 1, self.dt**2, 0.0)
+
+
+def arrays(record, gap_factor=data.GAP_FACTOR):
+    """Split a validated record frame into filter inputs.
+
+    Step k propagates over ``t[k+1] - t[k]``, its own interval; the last step reuses the
+    previous one. An interval longer than ``gap_factor`` times the median (a gap,
+    :func:`ehf.data.time_report`) is bridged in equal sub-steps no longer than the median,
+    holding the gyro output (the schema's gyro is the mean rate over the interval).
+    """
+    t = record["t"].to_numpy(dtype=float)
+    intervals = np.diff(t)
+    intervals = np.append(intervals, intervals[-1] if intervals.size else 1.0)
+    report = data.time_report(t, gap_factor)
+    nominal = report.median_dt if np.isfinite(report.median_dt) else float(intervals[0])
+    substeps = np.ones(len(t), dtype=np.int64)
+    long = intervals > gap_factor * nominal
+    substeps[long] = np.ceil(intervals[long] / nominal).astype(np.int64)
+
+    def block(cols):
+        # Row-major, so the compiled loop reads it as it is, without a copy. Column by column:
+        # selecting a list of columns from the frame costs several times more.
+        return np.column_stack([record[c].to_numpy(dtype=float) for c in cols])
+
+    truth = block(data.TRUTH) if data.has_truth(record) else None
+    return Arrays(t=t, y=block(MEASUREMENTS), u=block(GYRO), s=block(SUN),
+                  dt=intervals / substeps, truth=truth, substeps=substeps,
+                  dt_nominal=float(nominal), time=report)
+
+
+def resolve_engine(engine="auto"):
+    """``"numba"`` or ``"numpy"`` for an engine name; ``"auto"`` warns when it falls back.
+
+    Nothing here imports numba: ``"auto"`` only asks whether it is installed.
+    """
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+    installed = importlib.util.find_spec("numba") is not None
+    if engine == "auto":
+        if installed:
+            return "numba"
+        warnings.warn("numba is not installed: running the reference (pure numpy) filters, "
+                      "about 20x slower. pip install numba for the compiled engine.",
+                      RuntimeWarning, stacklevel=3)
+        return "numpy"
+    if engine == "numba" and not installed:
+        raise ImportError("the compiled engine needs numba (pip install numba); "
+                          "use engine='numpy' for the reference engine")
+    return engine
+
+
+def workers_for(tasks, engine, workers=None):
+    """Threads to use: the compiled loop releases the GIL, so tasks can share the cores."""
+    if engine != "numba":
+        return 1
+    return max(1, min(tasks, workers or os.cpu_count() or 1))
+
+
+def run_arrays(a, filter="soehf", options=Options(), engine="auto", progress=None):
+    """Run one filter on the arrays of a record (:func:`arrays`).
+
+    Parameters
+    ----------
+    a : Arrays
+    filter : str
+        A name of :data:`ehf.filters.registry.NAMES`.
+    options : Options
+    engine : {"auto", "numba", "numpy"}
+        ``"numba"``: the compiled loop of :mod:`ehf.filters.fast`; ``"numpy"``: the reference
+        driver of :mod:`ehf.filters` (same equations, ~20x slower); ``"auto"``: numba when
+        it is installed, else numpy with a warning. The filter's family
+        (:mod:`ehf.filters.registry`) decides the recursion: the extended ladder, the UKF
+        (:mod:`ehf.filters.ukf`) or the MEKF (:mod:`ehf.filters.mekf`, which reports its quaternion
+        estimate as the same 3-2-1 angles), each compiled or not.
+    progress : callable, optional
+        ``progress(k, N)``.
+
+    Returns
+    -------
+    ehf.core.recursion.RunResult
+    """
+    parameters = options.parameters(filter, dt=a.dt_nominal)
+    state = options.initial_state()
+    model = options.model()
+    gap_q = a.gap_q
+    Q_gap = tuning.gap_rate_weight()
+    family = registry.get(filter).family
+    if family == "unscented":
+        from ehf.filters import ukf
+        result, _ = ukf.run(model, parameters, state, a.y, list(zip(a.u, a.dt)),
+                            [(s,) for s in a.s], a.q_scale, a.substeps, gap_q, Q_gap,
+                            progress=progress, engine=resolve_engine(engine))
+    elif family == "multiplicative":
+        from ehf.filters import mekf
+        result, _ = mekf.run(parameters, state, a.y, a.u, a.dt, a.s, model.omega0, a.q_scale,
+                             a.substeps, gap_q, Q_gap, progress=progress,
+                             engine=resolve_engine(engine))
+    elif resolve_engine(engine) == "numba":
+        from ehf.filters import fast
+        result, _ = fast.run(model, parameters, state, a.y, a.u, a.s, a.dt, a.q_scale,
+                             a.substeps, gap_q, Q_gap, progress=progress)
+    else:
+        result, _ = reference.run(model, parameters, state, a.y, list(zip(a.u, a.dt)),
+                                  [(s,) for s in a.s], a.q_scale, a.substeps, gap_q, Q_gap,
+                                  progress=progress)
+    return result
+
+
+def to_frame(t, filter, result):
+    """Estimates of a run as a DataFrame with the columns of ``estimates.csv``."""
+    cols = {"t": t, "filter": filter}
+    for j, name in enumerate(STATE):
+        cols[name] = result.x[:, j]
+    for j, name in enumerate(STATE):
+        cols[f"P_{name}"] = result.P_diag[:, j]
+    cols["feasible"] = result.feasible
+    return pd.DataFrame(cols, columns=list(ESTIMATE_COLUMNS))
+
+
+def run(record, filter="soehf", options=Options(), engine="auto"):
+    """Run ``"ekf"``, ``"ehf"`` or ``"soehf"`` on a CBERS-2 record.
+
+    Parameters
+    ----------
+    record : pandas.DataFrame
+        A record of the ``ehf.data`` schema (e.g. ``ehf.data.load(ehf.data.shipped())``).
+    filter : {"ekf", "ehf", "soehf"}
+    options : Options
+        The paper's parameters unless changed, e.g. ``Options(gamma=1e-3)``.
+    engine : {"auto", "numba", "numpy"}
+        See :func:`run_arrays`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``t, filter, phi, theta, psi, eps_x, eps_y, eps_z`` (deg, deg/h), the
+        diagonal of P as ``P_phi ... P_eps_z`` and ``feasible`` (Eq. 15 held).
+    """
+    record = data.validate(record, source="record")
+    a = arrays(record)
+    engine = resolve_engine(engine)
+    result = run_arrays(a, filter, resolve_gamma(a, (filter,), options, engine), engine)
+    return to_frame(record["t"].to_numpy(dtype=float), filter, result)
+
+
+def energy(a, options, engine="auto"):
+    """What the energy ratio of Eq. 6 needs from a record with truth, or None.
+
+    Returns ``(w, v, weights)``: the disturbances the truth implies under the model
+    (:func:`ehf.filters.fast.disturbances` / :func:`ehf.runs.energy.disturbances`), ``w`` already
+    divided by ``sqrt(q_scale)`` so that one Q weighs every step, and the weights
+    ``(S_bar, x0_error, P0, Q, R)``. None without truth, or when a gap was bridged (its
+    sub-steps have no truth).
+    """
+    if a.truth is None or np.any(a.substeps > 1):
+        return None
+    model = options.model()
+    if resolve_engine(engine) == "numba":
+        from ehf.filters import fast
+        w, v = fast.disturbances(model, a.truth, a.y, a.u, a.s, a.dt)
+    else:
+        w, v = eq6.disturbances(model, a.truth, a.y, list(zip(a.u, a.dt)),
+                                      [(s,) for s in a.s])
+    P0, Q, R = options.matrices(a.dt_nominal)
+    w = w / np.sqrt(np.maximum(a.q_scale, 1e-300))[:, None]
+    return w, v, (options.S_bar_matrix(), a.truth[0] - np.asarray(options.x0), P0, Q, R)
+
+
+def energy_denominator(disturbance):
+    """The denominator of Eq. 6's J for a record (the same for every filter), or NaN.
+
+    ``disturbance`` is :func:`energy`'s ``(w, v, weights)`` (None without truth).
+    """
+    if disturbance is None:
+        return np.nan
+    w, v, (S_bar, x0e, P0, Q, R) = disturbance
+    try:
+        return eq6.energy_terms(np.zeros((1, len(x0e))), S_bar, x0e, P0, w, Q, v,
+                                            R)["denominator"]
+    except ValueError:                  # a disturbance outside the range of a singular Q
+        return np.nan
+
+
+#: The :class:`~ehf.core.recursion.RunResult` field of each estimate a promise can be about.
+ESTIMATES = {"predicted": "x_prior", "filtered": "x"}
+
+
+def energy_ratio(result, a, disturbance, denominator=None, filter="ekf", S_bar=None):
+    """Eq. 6's energy ratio J of a run (NaN where it cannot be had): the error energy of
+    the estimate the filter's promise is about (:attr:`ehf.filters.registry.Filter.guaranteed`; the
+    predicted one but for an a-posteriori filter) over the disturbance energy.
+
+    ``denominator``: :func:`energy_denominator` of the record, when several filters share
+    it; ``S_bar``: the error weight (default the options' of ``disturbance``).
+    """
+    estimate = getattr(result, ESTIMATES[registry.get(filter).guaranteed])
+    if disturbance is None or len(estimate) < len(a.t):
+        return float("nan")
+    if denominator is None:
+        denominator = energy_denominator(disturbance)
+    if np.isnan(denominator):
+        return float("nan")
+    try:
+        return eq6.ratio(eq6.error_energy(
+            estimate - a.truth, disturbance[2][0] if S_bar is None else S_bar), denominator)
+    except ValueError:                  # non-finite errors: a run that went off scale
+        return float("nan")
+
+
+def nominal_gamma(filter, options):
+    """The gamma ``filter`` runs with when nothing bounds it: ``options.gamma``, 0 for the EKF."""
+    return options.gamma if registry.is_hinf(filter) else 0.0
+
+
+def stop_message(filter, t, failure):
+    """One line on a filter that stopped: which, where (step and time) and why."""
+    return f"{filter} stopped at step {failure.step} (t = {t[failure.step]:.10g} s): {failure}"
+
+
+def compare(record, filters=registry.PAPER, options=Options(), engine="auto", progress=None,
+            workers=None):
+    """Run several filters on one record; return estimates, metrics and the raw results.
+
+    With the compiled engine the filters run concurrently on up to ``workers`` threads
+    (default: one per core); ``progress(filter, k, N)`` may then be called from several
+    threads.
+
+    With truth, ``nees`` is the mean over the scored window of each state's normalised
+    squared error ``e_i^2 / P_ii`` (1 for an honest P; :mod:`ehf.runs.metrics`), and
+    ``energy_ratio`` is Eq. 6's J of each filter's predicted estimates (error
+    energy weighted by S_bar over the disturbance energy the truth implies, weighted by
+    P0, Q and R) beside ``energy_bound`` = 1/gamma, which an H-infinity filter promises
+    when the a-priori condition holds at every step (:mod:`ehf.studies.guarantee`).
+
+    A filter that stops (it diverged, or Eq. 15 failed under ``infeasible="raise"``)
+    stops alone: its rows up to the failing step are kept, the other filters run to the
+    end, and its metrics rows say why (``status``, ``stopped_step``, ``stopped_t``,
+    ``message``) with NaN scores.
+
+    Returns
+    -------
+    estimates : pandas.DataFrame
+        The ``estimates.csv`` table, filters stacked.
+    metrics : pandas.DataFrame
+        RMSE per filter and state (with truth) or innovation statistics (without),
+        the scored window, the share of feasible steps and the status of each filter
+        (``"ok"``, ``"diverged"`` or ``"eq15_failed"``).
+    results : dict
+        ``filter -> RunResult`` (only the steps before the stop, for a filter that stopped).
+    """
+    filters = registry.check(filters)
+    record = data.validate(record, source="record")
+    t = record["t"].to_numpy(dtype=float)
+    w = metrics.converged_window(t)
+    a = arrays(record)
+    engine = resolve_engine(engine)
+    options = resolve_gamma(a, filters, options, engine)
+
+    def one(name):
+        report = (lambda k, n: progress(name, k, n)) if progress else None
+        try:
+            return run_arrays(a, name, options, engine=engine, progress=report), None
+        except FilterError as exc:
+            return exc.partial, exc
+
+    with ThreadPoolExecutor(workers_for(len(filters), engine, workers)) as pool:
+        runs = list(pool.map(one, filters))
+    disturbance = energy(a, options, engine)
+    denominator = energy_denominator(disturbance)          # shared by every filter
+    results, frames, rows = {}, [], []
+    for name, (res, failure) in zip(filters, runs):
+        results[name] = res
+        k = len(res.x)
+        frames.append(to_frame(t[:k], name, res))
+        if a.truth is not None:
+            m = metrics.error_metrics(t, res.x, res.P_diag, a.truth) if failure is None else \
+                metrics.error_metrics(t, np.full_like(a.truth, np.nan), np.ones_like(a.truth),
+                                      a.truth)
+        else:
+            inn = res.innovation if failure is None else np.full((len(t), len(MEASUREMENTS)),
+                                                                  np.nan)
+            m = metrics.innovation_metrics(t, inn)
+        m.insert(0, "filter", name)
+        m["feasible_share"] = float(np.mean(res.feasible)) if k else np.nan
+        m["nominal_share"] = metrics.nominal_share(res.gamma_used, nominal_gamma(name, options))
+        m["t_from"], m["t_to"] = t[w][0], t[-1]
+        m["status"] = "ok" if failure is None else failure.cause
+        m["stopped_step"] = -1 if failure is None else failure.step
+        m["stopped_t"] = np.nan if failure is None else t[failure.step]
+        m["message"] = "" if failure is None else stop_message(name, t, failure)
+        m["rejected"] = int(res.rejected.sum())
+        m["energy_ratio"] = energy_ratio(res, a, disturbance, denominator, name)
+        g = nominal_gamma(name, options)
+        m["gamma"] = g
+        m["energy_bound"] = 1.0 / g if g > 0 else np.inf
+        m["gaps"] = len(a.time.gaps)
+        m["longest_gap"] = a.time.longest_gap
+        rows.append(m)
+    return pd.concat(frames, ignore_index=True), pd.concat(rows, ignore_index=True), results
+
+
+def resolve_gamma(a, filters, options, engine="auto"):
+    """``options`` with ``gamma = "max"`` (:data:`ehf.runs.options.GAMMA_MAX`) replaced by its
+    value on the record ``a``: the smallest :func:`gamma_limit` of the H-infinity filters
+    among ``filters`` (0 where there is none); other options as they are."""
+    if options.gamma != GAMMA_MAX:
+        return options
+    engine = resolve_engine(engine)
+    return options.replace(gamma=min((limit_on_arrays(a, f, options, engine=engine)
+                                      for f in filters if registry.is_hinf(f)), default=0.0))
+
+
+def gamma_limit(record, filter="ehf", options=Options(), rtol=0.01, engine="auto"):
+    """The largest gamma for which Eq. 15 holds at every step of the whole run that uses it.
+
+    Unlike the per-step ``gamma_max`` of a run (the largest gamma that step alone would
+    have allowed, given *that* run's P), this is a run at the returned gamma, start to
+    end, with ``infeasible="raise"``: it is feasible by construction.
+
+    Parameters
+    ----------
+    record : pandas.DataFrame
+        A record of the :mod:`ehf.data` schema.
+    filter : str
+        An H-infinity filter (:data:`ehf.filters.registry.HINF`).
+    options : Options
+        Everything but gamma and the Eq. 15 policy.
+    rtol : float
+        Relative bracket at which the bisection stops: the true limit lies in
+        ``[gamma, gamma * (1 + rtol))``.
+
+    Returns
+    -------
+    float
+        The limit (``inf`` if even very large gammas stay feasible).
+
+    Notes
+    -----
+    The bisection is geometric, between a gamma that completes and one that fails; it
+    assumes the feasible gammas form an interval ``[0, limit)``, as they did in every case
+    tried. Each probe is one run of the filter (about 0.1 s on the compiled engine).
+    """
+    return limit_on_arrays(arrays(data.validate(record, source="record")), filter, options,
+                           rtol, engine)
+
+
+def limit_on_arrays(a, filter="ehf", options=Options(), rtol=0.01, engine="auto"):
+    """:func:`gamma_limit` on a record's :func:`arrays`."""
+    if not registry.is_hinf(filter):
+        raise ValueError(f"gamma_limit needs an H-infinity filter ({', '.join(registry.HINF)}), "
+                         f"got {filter!r}")
+    if not rtol > 0:
+        raise ValueError(f"rtol must be > 0, got {rtol}")
+    engine = resolve_engine(engine)
+
+    def feasible(gamma):
+        try:
+            run_arrays(a, filter, options.replace(gamma=gamma, infeasible="raise"), engine)
+            return True
+        except FilterError:
+            return False
+
+    # A first bracket from the per-step limits of a run at a negligible gamma.
+    probe = run_arrays(a, filter, options.replace(gamma=0.0, infeasible="raise"), engine)
+    hi = float(np.min(probe.gamma_max))
+    if not np.isfinite(hi):
+        return float("inf")
+    lo = 0.0
+    while feasible(hi):                  # widen until a gamma fails ...
+        lo, hi = hi, 2.0 * hi
+        if hi > 1e300:
+            return float("inf")
+    if lo == 0.0:                        # ... or narrow until one completes
+        lo = hi / 4.0
+        while not feasible(lo):
+            hi, lo = lo, lo / 4.0
+            if lo < 1e-300:
+                return 0.0
+    while hi > lo * (1.0 + rtol):
+        mid = float(np.sqrt(lo * hi))
+        lo, hi = (mid, hi) if feasible(mid) else (lo, mid)
+    return lo

@@ -1,0 +1,639 @@
+"""Monte Carlo campaigns on Dask: scenarios x filters x option grid x seeds, into a store.
+
+A :class:`Campaign` names what to run: scenarios, filters, values of gamma and S_bar (and
+of any other option, :attr:`Campaign.grid`), seeds, a record length and the options that
+stay fixed. A *configuration* is one scenario, filter and set of options; a *run* is a
+configuration on one seed's record, identified by ``(config, seed)``
+(:func:`config_key`). :func:`run_campaign` sends one task per record and option set (all
+its filters on the same simulated record, so the filters are paired) to Dask workers and
+streams every finished run into an :class:`ehf.studies.store.Store`:
+
+* **resumable**: runs already in the store are not sent again, so the same call after a
+  crash completes the rest; a SIGKILL loses only the runs in flight;
+* **loss-free**: a run that raises is stored with ``status="failed"`` and its error text,
+  a filter that stops with ``status="diverged"``; a task whose worker died is re-run
+  elsewhere by the scheduler, and one that cannot be run at all is stored as failed;
+* **bounded**: at most about two tasks per worker are in flight, whatever the size.
+
+By default a :class:`distributed.LocalCluster` (one single-threaded worker process per
+core, listening on 127.0.0.1 only) is started and stopped around the campaign;
+``scheduler="tcp://HOST:8786"`` uses an existing cluster, whose workers must be able to
+``import ehf``. Tasks are module-level functions with plain data (no closures), and the
+compiled kernels are warmed once per worker (:class:`Warmup`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import itertools
+import json
+import logging
+import math
+import os
+import socket
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+
+import dask
+import pandas as pd
+from distributed import Client, LocalCluster, as_completed
+from distributed.diagnostics.plugin import WorkerPlugin
+
+from ehf.filters import registry
+from ehf.models.cbers2 import simulate as sim
+from ehf.models.cbers2 import STATE
+from ehf.runs.scoring import MC_COLUMNS, score_record
+from ehf.runs.options import Options
+from ehf.runs.pipeline import arrays, resolve_engine
+from ehf.studies.store import COLUMNS, KEY, Store
+
+#: Tasks in flight per worker: enough to keep every worker busy while results are written.
+IN_FLIGHT_PER_WORKER = 2
+#: Filter-steps a Dask task holds at least, several runs together (:func:`in_tasks`):
+#: about 0.2 s of filters here (a one-orbit record with three filters is 36,000). Each
+#: task costs the scheduler, the client and the messages between them about 10-15 ms of
+#: CPU here, on the cores the workers use; a run is 30-60 ms of filters, too little to
+#: carry that alone.
+TASK_STEPS = 100_000
+#: Tasks per worker a campaign is cut into at least, so that all keep busy to the end.
+TASKS_PER_WORKER = 4
+#: Seconds between looks at how many workers a cluster has (it may grow or shrink).
+WORKERS_EVERY = 5.0
+#: Seconds allowed for a local cluster to start or stop.
+START_TIMEOUT = 60.0
+#: Seconds allowed for a running scheduler to answer.
+CONNECT_TIMEOUT = 10.0
+#: Environment variables the local cluster's nannies leave out of Dask's
+#: ``distributed.nanny.pre-spawn-environ`` when they start a worker. Dask sets
+#: ``MALLOC_TRIM_THRESHOLD_=65536`` there to hand freed memory back to the system at once;
+#: a task here frees and allocates hundreds of arrays of 100-300 kB per record, and with
+#: that setting each comes back as fresh pages: simulating and scoring a record took
+#: 1.4x as long on a worker as in a plain process (a fifth of the filters' time, spent
+#: on page faults). glibc's default, which adapts to the program, is kept instead.
+DROPPED_ENVIRON = ("MALLOC_TRIM_THRESHOLD_",)
+#: The columns that name a configuration in tables (``config`` is their hash).
+LABELS = ("scenario", "duration", "filter", "gamma", "S_bar", "infeasible")
+
+__all__ = ["Campaign", "Task", "run_campaign", "collect", "stored_rows", "summary",
+           "config_key", "warm", "connect", "parse_seeds"]
+
+
+# ---------------------------------------------------------------- what to run
+
+def config_key(record, filter, options, engine):
+    """The hash naming a configuration: everything that defines a run but its seed.
+
+    Parameters
+    ----------
+    record : ehf.models.cbers2.simulate.Scenario
+        The scenario with its record length; its ``seed`` is ignored.
+    filter : str
+    options : ehf.runs.options.Options
+    engine : {"numba", "numpy"}
+        Part of the key: the engines agree to 1e-10, not bit for bit.
+    """
+    what = {"scenario": dataclasses.asdict(dataclasses.replace(record, seed=0)),
+            "filter": filter, "options": options.as_dict(), "engine": engine}
+    text = json.dumps(what, sort_keys=True, default=list)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class Task:
+    """One simulated record and one set of options, run with each of ``filters``.
+
+    Plain data, pickled to the workers, which run it with :func:`run_task`.
+    """
+
+    scenario: str                   # its name in tables
+    record: sim.Scenario            # the scenario, record length applied
+    seed: int
+    options: Options
+    filters: tuple
+    engine: str
+    configs: tuple = None           # config_key of each filter (computed when None)
+
+    def __post_init__(self):
+        if self.configs is None:
+            object.__setattr__(self, "configs", tuple(
+                config_key(self.record, f, self.options, self.engine) for f in self.filters))
+
+    def key(self, filter):
+        """``(config, seed)`` of this task's run of ``filter``."""
+        return self.configs[self.filters.index(filter)], self.seed
+
+    def keys(self):
+        return [(c, self.seed) for c in self.configs]
+
+    def without(self, done):
+        """This task without the filters whose run is in ``done`` (None if nothing is left)."""
+        left = [(f, c) for f, c in zip(self.filters, self.configs) if (c, self.seed) not in done]
+        if not left:
+            return None
+        filters, configs = zip(*left)
+        return dataclasses.replace(self, filters=filters, configs=configs)
+
+
+def _scenario(value):
+    if isinstance(value, sim.Scenario):
+        name = next((n for n, s in sim.SCENARIOS.items()
+                     if dataclasses.replace(s, seed=0) == dataclasses.replace(value, seed=0)),
+                    "custom")
+        return name, value
+    if value not in sim.SCENARIOS:
+        raise ValueError(f"scenario must be one of {tuple(sim.SCENARIOS)} or an "
+                         f"ehf.models.cbers2.simulate.Scenario, got {value!r}")
+    return value, sim.SCENARIOS[value]
+
+
+@dataclass(frozen=True)
+class Campaign:
+    """What a campaign runs: every scenario x option set x seed, with every filter.
+
+    Parameters
+    ----------
+    scenarios : sequence
+        Names of :data:`ehf.models.cbers2.simulate.SCENARIOS`, or :class:`ehf.models.cbers2.simulate.Scenario` objects.
+    filters : sequence of str
+        Names of :data:`ehf.runs.options.FILTERS`.
+    seeds : sequence of int
+        The record seeds, each once.
+    gammas, S_bars : sequence, optional
+        The values of ``gamma`` and ``S_bar`` to cross (default: that of ``options``).
+    duration : float, optional
+        Record length in s (default: each scenario's own, one orbit).
+    options : ehf.runs.options.Options
+        Everything the grid does not vary.
+    engine : {"auto", "numba", "numpy"}
+    grid : tuple of (str, tuple) pairs
+        Further option axes, e.g. ``(("infeasible", ("guard", "bound")),)``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown scenario or filter, a repeated or non-integer seed, a duration
+        that is not positive, or any option value :class:`~ehf.runs.options.Options` refuses.
+    """
+
+    scenarios: tuple = ("default",)
+    filters: tuple = registry.PAPER
+    seeds: tuple = tuple(range(10))
+    gammas: tuple | None = None
+    S_bars: tuple | None = None
+    duration: float | None = None
+    options: Options = field(default_factory=Options)
+    engine: str = "auto"
+    grid: tuple = ()
+
+    def __post_init__(self):
+        set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
+        scenarios = (self.scenarios,) if isinstance(self.scenarios, (str, sim.Scenario)) \
+            else tuple(self.scenarios)
+        set_("scenarios", tuple(_scenario(s) for s in scenarios))
+        if not self.scenarios:
+            raise ValueError("a campaign needs at least one scenario")
+        set_("filters", registry.check(self.filters))
+        seeds = tuple(self.seeds)
+        if not seeds or any(isinstance(s, bool) or int(s) != s for s in seeds):
+            raise ValueError(f"seeds must be one or more integers, got {list(seeds)[:5]}")
+        seeds = tuple(int(s) for s in seeds)
+        if len(set(seeds)) != len(seeds):
+            raise ValueError("seeds must be distinct")
+        set_("seeds", seeds)
+        if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(f"duration must be a positive number of seconds, got {self.duration}")
+        set_("engine", resolve_engine(self.engine))
+        set_("grid", tuple((name, tuple(values)) for name, values in self.grid))
+        names = [name for name, _ in self.axes()]
+        if len(set(names)) != len(names):
+            raise ValueError(f"an option is given twice among gammas, S_bars and grid: {names}")
+        for name, values in self.axes():
+            if not values:
+                raise ValueError(f"no values given for {name}")
+        self.option_sets()                  # every combination checked now, not on a worker
+
+    def axes(self):
+        """The options the campaign varies, with their values: gamma, S_bar, then the grid."""
+        axes = [("gamma", self.gammas), ("S_bar", self.S_bars), *self.grid]
+        return [(name, tuple(values)) for name, values in axes if values is not None]
+
+    def option_sets(self):
+        """Every combination of the axes' values, as checked :class:`Options`."""
+        axes = self.axes()
+        names = [name for name, _ in axes]
+        out = []
+        for values in itertools.product(*(v for _, v in axes)):
+            changes = {n: (tuple(v) if isinstance(v, list) else v) for n, v in zip(names, values)}
+            out.append(self.options.replace(**changes))
+        return out
+
+    def tasks(self):
+        """Every task, seed by seed, so that an interrupted campaign has whole seeds."""
+        settings = []                   # (name, record, options, configs), hashed once each
+        for name, record in self.scenarios:
+            if self.duration is not None:
+                record = dataclasses.replace(record, duration=float(self.duration))
+            for opts in self.option_sets():
+                configs = tuple(config_key(record, f, opts, self.engine) for f in self.filters)
+                settings.append((name, record, opts, configs))
+        return [Task(name, record, seed, opts, self.filters, self.engine, configs)
+                for seed in self.seeds for name, record, opts, configs in settings]
+
+    def keys(self):
+        """Every ``(config, seed)`` of the campaign, each once."""
+        return list(dict.fromkeys(k for t in self.tasks() for k in t.keys()))
+
+
+def pending(tasks, done):
+    """``tasks`` without the runs in ``done`` nor any run twice (a value repeated in an
+    axis names the same runs again): each ``(config, seed)`` is sent at most once."""
+    seen, out = set(done), []
+    for task in tasks:
+        left = task.without(seen)
+        if left is not None:
+            out.append(left)
+            seen.update(left.keys())
+    return out
+
+
+def parse_seeds(text):
+    """``"N"`` for seeds 0 ... N-1, or ``"A:B"`` for A ... B-1 (a ValueError otherwise)."""
+    try:
+        if ":" in text:
+            a, b = (int(v) for v in text.split(":"))
+        else:
+            a, b = 0, int(text)
+    except ValueError:
+        raise ValueError(f"--seeds takes N or A:B (integers), got {text!r}") from None
+    if b <= a:
+        raise ValueError(f"--seeds {text!r} names no seed")
+    return tuple(range(a, b))
+
+
+# ---------------------------------------------------------------- on a worker
+
+def _labels(task, filter):
+    S_bar = task.options.S_bar
+    return dict(config=task.key(filter)[0], seed=task.seed, scenario=task.scenario,
+                duration=float(task.record.duration), filter=filter,
+                gamma=float(task.options.gamma),
+                S_bar=S_bar if isinstance(S_bar, str) else json.dumps(S_bar),
+                infeasible=task.options.infeasible,
+                options=json.dumps(task.options.as_dict(), sort_keys=True, default=list),
+                engine=task.engine)
+
+
+def _where():
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def failed_rows(task, error, run_s=float("nan")):
+    """The rows that record ``task`` as failed, with ``error`` (text or exception)."""
+    if isinstance(error, BaseException):
+        error = f"{type(error).__name__}: {error}"
+    nan = float("nan")
+    labels = {f: _labels(task, f) for f in task.filters}
+    return [dict(labels[f], state=s, **{c: nan for c in MC_COLUMNS[2:]}, status="failed",
+                 error=str(error), kernel_s=nan, run_s=run_s, worker="", finished=time.time())
+            for f in task.filters for s in STATE]
+
+
+def run_task(task):
+    """Simulate the task's record and run every filter on it; never raises.
+
+    Returns
+    -------
+    list of dict
+        One row per filter and state, with the columns of :data:`ehf.studies.store.COLUMNS`.
+    """
+    start = time.perf_counter()
+    try:
+        a = arrays(sim.simulate(task.record, seed=task.seed))
+        scored = score_record(a, task.filters, task.options, task.engine, catch=True)
+    except Exception as exc:        # noqa: BLE001 - the record itself failed: every filter
+        return failed_rows(task, exc, time.perf_counter() - start)
+    run_s, where, now = time.perf_counter() - start, _where(), time.time()
+    labels = {f: _labels(task, f) for f in task.filters}
+    return [dict(labels[r["filter"]], **r, run_s=run_s, worker=where, finished=now)
+            for r in scored]
+
+
+def run_tasks(tasks):
+    """:func:`run_task` on each of ``tasks`` in turn: the runs of one Dask task.
+
+    Returns
+    -------
+    list of list of dict
+        The rows of each task.
+    """
+    return [run_task(task) for task in tasks]
+
+
+def in_tasks(tasks, workers):
+    """``tasks`` cut into consecutive groups of about :data:`TASK_STEPS` filter-steps,
+    one Dask task each, but into at least :data:`TASKS_PER_WORKER` groups per worker.
+
+    Returns
+    -------
+    list of tuple of Task
+    """
+    most = max(1, math.ceil(len(tasks) / (TASKS_PER_WORKER * max(1, workers))))
+    groups, group, steps = [], [], 0
+    for task in tasks:
+        group.append(task)
+        steps += len(task.filters) * (int(task.record.duration / task.record.dt) + 1)
+        if steps >= TASK_STEPS or len(group) >= most:
+            groups.append(tuple(group))
+            group, steps = [], 0
+    if group:
+        groups.append(tuple(group))
+    return groups
+
+
+def warm(engine="numba"):
+    """Compile (or load from numba's cache) every kernel a run uses; returns the seconds."""
+    start = time.perf_counter()
+    if engine == "numba":
+        a = arrays(sim.simulate(sim.DEFAULT, duration=10.0))
+        score_record(a, registry.PAPER, Options(gamma=1e-3), "numba")
+    return time.perf_counter() - start
+
+
+class Warmup(WorkerPlugin):
+    """Warms the compiled kernels on every worker as it starts (a restarted one too)."""
+
+    name = "ehf-warmup"
+
+    def __init__(self, engine):
+        self.engine = engine
+
+    def setup(self, worker):
+        warm(self.engine)
+
+
+class LocalInterrupt(WorkerPlugin):
+    """Lets a local cluster's workers ignore Ctrl-C, which reaches them with the command's:
+    the command stops them itself, cleanly (a cluster that is not ours is never told)."""
+
+    name = "ehf-local-interrupt"
+
+    def setup(self, worker):
+        import signal
+        import threading
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+# ---------------------------------------------------------------- on the driver
+
+@contextlib.contextmanager
+def connect(scheduler=None, workers=None, timeout=START_TIMEOUT):
+    """A Dask client: on a new local cluster (default) or on the scheduler at an address.
+
+    Parameters
+    ----------
+    scheduler : str, optional
+        ``"tcp://HOST:8786"`` (or ``tls://`` with distributed's security configuration) of
+        a running scheduler. None starts a :class:`~distributed.LocalCluster` of
+        ``workers`` single-threaded processes, listening on 127.0.0.1 only (the dashboard
+        too), and stops it on exit.
+    workers : int, optional
+        Local workers (default: one per core).
+    timeout : float
+        Seconds allowed for the local cluster to start, and to stop.
+    """
+    if scheduler is not None:
+        with Client(scheduler, timeout=CONNECT_TIMEOUT) as client:
+            yield client
+        return
+    n = workers or os.cpu_count() or 1
+    if n < 1:
+        raise ValueError(f"workers must be >= 1, got {n}")
+    environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
+               if k not in DROPPED_ENVIRON}
+    # The nannies read the environment their workers start with when they are made, here.
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                               silence_logs=logging.ERROR, death_timeout=timeout)
+    try:
+        with Client(cluster, timeout=timeout) as client:
+            client.wait_for_workers(n, timeout=timeout)
+            client.register_plugin(LocalInterrupt())
+            yield client
+    finally:
+        cluster.close(timeout=timeout)
+
+
+@dataclass
+class Progress:
+    """Counts of a campaign's runs (``(config, seed)`` each) as they finish."""
+
+    total: int                      # runs of the campaign
+    stored: int                     # already in the store when it started
+    done: int = 0                   # stored by this call
+    diverged: int = 0
+    failed: int = 0
+    started: float = field(default_factory=time.perf_counter)
+
+    @property
+    def elapsed(self):
+        return time.perf_counter() - self.started
+
+    @property
+    def eta(self):
+        """Seconds left at the rate so far (nan before the first run)."""
+        left = self.total - self.stored - self.done
+        return left * self.elapsed / self.done if self.done else float("nan")
+
+    def line(self):
+        eta = f"{self.eta:.0f} s" if math.isfinite(self.eta) else "?"
+        return (f"{self.stored + self.done}/{self.total} runs ({self.done} now, {self.stored} "
+                f"stored before): {self.diverged} diverged, {self.failed} failed; "
+                f"{self.elapsed:.0f} s, ETA {eta}")
+
+
+@dataclass
+class Report:
+    """What :func:`run_campaign` did."""
+
+    progress: Progress
+    workers: int                    # workers when the campaign started
+    wall_s: float                   # from the first submission to the last write
+    kernel_s: float                 # sum of the filters' own times, this call's runs
+    run_s: float                    # sum of the tasks' times on the workers
+    start_s: float                  # cluster start (or connection) and warm-up
+
+    @property
+    def overhead(self):
+        """Wall time over the kernel time per worker (1 is no overhead at all)."""
+        return self.wall_s / (self.kernel_s / self.workers) if self.kernel_s else float("nan")
+
+
+def run_campaign(campaign, store, scheduler=None, workers=None, progress=None,
+                 in_flight=None, timeout=START_TIMEOUT):
+    """Run every run of ``campaign`` not yet in ``store``, storing each as it finishes.
+
+    Parameters
+    ----------
+    campaign : Campaign
+    store : ehf.studies.store.Store or path
+    scheduler : str, optional
+        Address of a running Dask scheduler; None starts a local cluster (:func:`connect`).
+    workers : int, optional
+        Local workers (default: one per core); ignored with ``scheduler``.
+    progress : callable, optional
+        ``progress(Progress)``, called after every batch of results is stored.
+    in_flight : int, optional
+        Dask tasks (groups of runs, :func:`in_tasks`) submitted and not yet stored (default
+        :data:`IN_FLIGHT_PER_WORKER` per worker, the workers counted every
+        :data:`WORKERS_EVERY` seconds).
+
+    Returns
+    -------
+    Report
+    """
+    store = store if isinstance(store, Store) else Store(store)
+    total = len(campaign.keys())
+    todo = pending(campaign.tasks(), store.keys())
+    count = Progress(total=total, stored=total - sum(len(t.filters) for t in todo))
+    if not todo:
+        return Report(count, 0, 0.0, 0.0, 0.0, 0.0)
+    begin = time.perf_counter()
+    with connect(scheduler, workers, timeout) as client:
+        # The first compile happens here, once; then every worker loads it from numba's cache.
+        warm(campaign.engine)
+        client.register_plugin(Warmup(campaign.engine))
+        def workers_now():
+            return max(1, len(client.scheduler_info(n_workers=-1)["workers"]))
+
+        n_workers = workers_now()
+        start_s = time.perf_counter() - begin
+        limit = in_flight or IN_FLIGHT_PER_WORKER * n_workers
+        looked = time.perf_counter()
+        count.started = time.perf_counter()
+        queue = iter(in_tasks(todo, n_workers))
+        running = {}
+        results = as_completed()
+
+        def submit():
+            for group in itertools.islice(queue, max(0, limit - len(running))):
+                future = client.submit(run_tasks, group, pure=False)
+                running[future] = group
+                results.add(future)
+
+        submit()
+        kernel = run = 0.0
+        for batch in results.batches():
+            rows = []
+            for future in batch:
+                group = running.pop(future)
+                try:
+                    got = future.result()
+                except Exception as exc:    # noqa: BLE001 - e.g. KilledWorker: stored, not lost
+                    got = [failed_rows(task, exc) for task in group]
+                future.release()
+                for task_rows in got:
+                    rows += task_rows
+                    run += task_rows[0]["run_s"] if math.isfinite(task_rows[0]["run_s"]) else 0.0
+            store.append(rows)
+            per_run = {tuple(r[k] for k in KEY): r for r in rows}   # a row per run x filter
+            count.done += len(per_run)
+            count.diverged += sum(r["status"] == "diverged" for r in per_run.values())
+            count.failed += sum(r["status"] == "failed" for r in per_run.values())
+            kernel += sum(r["kernel_s"] for r in per_run.values() if math.isfinite(r["kernel_s"]))
+            if progress:
+                progress(count)
+            if in_flight is None and time.perf_counter() - looked > WORKERS_EVERY:
+                # A cluster that grows (or shrinks) gets as many tasks as it can take.
+                limit, looked = IN_FLIGHT_PER_WORKER * workers_now(), time.perf_counter()
+            submit()
+        wall = time.perf_counter() - count.started
+    return Report(count, n_workers, wall, kernel, run, start_s)
+
+
+def collect(campaign, scheduler=None, store=None, workers=None, progress=None):
+    """Run ``campaign`` (resuming in ``store`` if given) and return its rows.
+
+    Without ``store`` the campaign runs in a temporary store, removed afterwards.
+
+    Returns
+    -------
+    pandas.DataFrame
+        The stored rows of this campaign's runs (:data:`ehf.studies.store.COLUMNS`).
+    """
+    if store is None:
+        with tempfile.TemporaryDirectory(prefix="ehf-campaign-") as tmp:
+            return collect(campaign, scheduler, os.path.join(tmp, "store"), workers, progress)
+    store = Store(store)
+    run_campaign(campaign, store, scheduler, workers, progress)
+    return stored_rows(campaign, store)
+
+
+def stored_rows(campaign, store):
+    """The rows of ``store`` that belong to ``campaign``'s runs (others may share the store)."""
+    wanted = pd.DataFrame(campaign.keys(), columns=list(KEY))
+    store = store if isinstance(store, Store) else Store(store)
+    return wanted.merge(store.read(), on=list(KEY))     # in the campaign's order
+
+
+def as_monte_carlo(rows, seeds, filters):
+    """A campaign's rows of one configuration per filter as :func:`ehf.studies.montecarlo.monte_carlo`'s
+    table (``run`` is the seed's position in ``seeds``). A failed run raises, as it would
+    have in :func:`~ehf.studies.montecarlo.monte_carlo`."""
+    failed = rows[rows["status"] == "failed"]
+    if len(failed):
+        r = failed.iloc[0]
+        raise RuntimeError(f"{len(failed.drop_duplicates(list(KEY)))} run(s) failed, e.g. "
+                           f"{r['filter']} on seed {r['seed']}: {r['error']}")
+    position = lambda values: {v: i for i, v in enumerate(values)}  # noqa: E731
+    out = rows.assign(run=rows["seed"].map(position(seeds)),
+                      diverged=rows["status"] == "diverged",
+                      _f=rows["filter"].map(position(filters)),
+                      _s=rows["state"].map(position(STATE))).sort_values(["run", "_f", "_s"])
+    cols = ["run", "seed", *MC_COLUMNS, "diverged"]
+    return out[cols].astype({"run": int, "seed": int, "diverged": bool}).reset_index(drop=True)
+
+
+def summary(source):
+    """Per configuration: runs, diverged, failed and the mean RMSE of each state.
+
+    Parameters
+    ----------
+    source : ehf.studies.store.Store, path or pandas.DataFrame
+        A store, or rows read from one.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Index :data:`LABELS` (plus ``config`` where two configurations share labels),
+        sorted for a store, in the order of first appearance for rows; columns ``runs, diverged, failed`` and the states' mean RMSE over the runs that
+        finished (deg, deg/h).
+    """
+    whole_store = not isinstance(source, pd.DataFrame)
+    rows = (source if isinstance(source, Store) else Store(source)).read() if whole_store \
+        else source
+    labels = list(LABELS)
+    if rows.drop_duplicates(["config"]).duplicated(labels).any():
+        labels.append("config")
+    runs = rows.drop_duplicates(list(KEY))
+    g = runs.groupby(labels, sort=False)["status"]
+    table = pd.DataFrame({"runs": g.size(), "diverged": g.apply(lambda s: (s == "diverged").sum()),
+                          "failed": g.apply(lambda s: (s == "failed").sum())})
+    ok = rows[rows["status"] == "ok"]
+    if len(ok):
+        rmse = ok.pivot_table(index=labels, columns="state", values="rmse", aggfunc="mean",
+                              sort=False)
+        table = table.join(rmse.reindex(columns=[s for s in STATE if s in rmse]))
+    return table.sort_index() if whole_store else table
+
+
+def print_progress(count, stream=None):
+    """A progress line on stderr: rewritten in place on a terminal, one per line otherwise."""
+    stream = stream or sys.stderr
+    end = "" if stream.isatty() else "\n"
+    print(("\r" if end == "" else "") + count.line(), end=end, file=stream, flush=True)

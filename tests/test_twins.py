@@ -1,0 +1,244 @@
+"""Each compiled twin of ehf.core.kernel computes what its statement in ehf.core.recursion
+computes, function by function, on random inputs (whole steps: tests/test_kernel.py).
+
+Tolerances follow the conditioning: products and sums to 1e-12 of their scale; factors,
+inverses and solves to eps times the condition number of the matrix, with a margin.
+"""
+
+import importlib.util
+
+import numpy as np
+import pytest
+
+from ehf.core import recursion as rc
+
+pytestmark = pytest.mark.skipif(importlib.util.find_spec("numba") is None,
+                                reason="numba not installed")
+EPS = np.finfo(float).eps
+
+
+@pytest.fixture(scope="module")
+def kn():
+    """The kernel's functions, each behind a compiled wrapper that returns its outputs."""
+    import numba
+
+    from ehf.core import kernel as k
+
+    @numba.njit
+    def factor(a):
+        L = np.zeros_like(a)
+        ok = k.factor(a, a.shape[0], L)
+        return L, ok
+
+    @numba.njit
+    def tril_inverse(L):
+        out = np.zeros_like(L)
+        k.tril_inverse(L, L.shape[0], out)
+        return out
+
+    @numba.njit
+    def spd_inverse_from_factor(L_inv):
+        out = np.zeros_like(L_inv)
+        k.spd_inverse_from_factor(L_inv, L_inv.shape[0], out)
+        return out
+
+    @numba.njit
+    def trace_term(hessian, Pbar):
+        return k.trace_term(hessian, Pbar)
+
+    @numba.njit
+    def information(P_inv, H_k, R_inv):
+        n, q = P_inv.shape[0], H_k.shape[0]
+        HtRinv, A = np.zeros((n, q)), np.zeros((n, n))
+        k.information(P_inv, H_k, R_inv, q, HtRinv, A)
+        return A, HtRinv
+
+    @numba.njit
+    def eq15_check(A, A_factor_inv, gamma, S_bar, s_scalar):
+        ws = k.workspace(A.shape[0], 1)
+        return k.eq15_check(A, A_factor_inv, gamma, S_bar, s_scalar, ws.W, ws.T, ws.d, ws.c)
+
+    @numba.njit
+    def covariance_form(P, H_k, R_k):
+        n, q = P.shape[0], H_k.shape[0]
+        ws = k.workspace(n, q)
+        K, PM_inv = np.zeros((n, q)), np.zeros((n, n))
+        ok = k.covariance_form(P, q, H_k, R_k, ws.T, ws.E, ws.L, ws.L_inv, ws.R_inv, K, PM_inv)
+        return ok, K, PM_inv
+
+    @numba.njit
+    def predicted_state(x, fx, F, fH, Pbar, K, y_res, second):
+        n = x.shape[0]
+        Ky, x_post, x_next = np.zeros(n), np.zeros(n), np.zeros(n)
+        k.predicted_state(x, fx, F, fH, Pbar, K, y_res, y_res.shape[0], second, Ky, x_post,
+                          x_next)
+        return x_post, x_next
+
+    @numba.njit
+    def predicted_matrix(F, PM_inv, Q):
+        n = F.shape[0]
+        T, out = np.zeros((n, n)), np.zeros((n, n))
+        k.predicted_matrix(F, PM_inv, Q, T, out)
+        return out
+
+    @numba.njit
+    def multiplier(F, P, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res):
+        n, q = F.shape[0], H_k.shape[0]
+        ws = k.workspace(n, q)
+        ws.HtRinv[:, :q] = HtRinv
+        ws.H_k[:q] = H_k
+        ws.y_res[:q] = y_res
+        k.matrix_vector(P, lam, ws.Pl)
+        ok = k.multiplier(ws, F, lam, g, S_bar, G_is_M, xi, q)
+        return ok, ws.lam_next.copy()
+
+    @numba.njit
+    def quadratic_error(eta, Pbar, P, lam):
+        n = P.shape[0]
+        Pl, out = np.zeros(n), np.zeros((n, n))
+        k.matrix_vector(P, lam, Pl)
+        k.quadratic_error(eta, Pbar, Pl, out)
+        return out
+
+    @numba.njit
+    def shifted_factor_exists(a, shift, S_bar):
+        return k.shifted_factor_exists(a, shift, S_bar, np.zeros_like(a))
+
+    @numba.njit
+    def select_rows(y, hx, H, hH, R, P, Pbar, second, gate):
+        n, m = P.shape[0], R.shape[0]
+        ws = k.workspace(n, m)
+        at = rc.ModelAt(np.zeros(n), np.zeros((n, n)), np.zeros((n, n, n)), hx, H, hH)
+        q = k.select_rows(ws, y, at, R, P, Pbar, second, gate)
+        return ws.rows[:q].copy(), ws.y_res[:q].copy(), ws.rejected.copy()
+
+    return dict(factor=factor, tril_inverse=tril_inverse,
+                spd_inverse_from_factor=spd_inverse_from_factor, trace_term=trace_term,
+                information=information, eq15_check=eq15_check, covariance_form=covariance_form,
+                predicted_state=predicted_state, predicted_matrix=predicted_matrix,
+                multiplier=multiplier, quadratic_error=quadratic_error,
+                shifted_factor_exists=shifted_factor_exists, select_rows=select_rows)
+
+
+def spd(rng, n, low=-3.0, high=1.0):
+    Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    A = Q @ np.diag(10 ** rng.uniform(low, high, n)) @ Q.T
+    return 0.5 * (A + A.T)
+
+
+def close(a, b, tol):
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    assert a.shape == b.shape
+    assert np.abs(a - b).max() <= tol * (np.abs(a).max() + 1e-300)
+
+
+SIZES = [(6, 4), (3, 2), (8, 5)]
+
+
+@pytest.mark.parametrize("n,m", SIZES)
+def test_linear_algebra_twins(kn, n, m):
+    rng = np.random.default_rng(n * 10 + m)
+    for _ in range(10):
+        A = spd(rng, n)
+        cond = np.linalg.cond(A)
+        L_ref, ok_ref = rc.cholesky(A)
+        L, ok = kn["factor"](A)
+        assert ok and ok_ref
+        close(L_ref, L, 64 * EPS * cond)
+        close(rc.tril_inverse(L_ref), kn["tril_inverse"](L_ref), 64 * EPS * cond)
+        L_inv = rc.tril_inverse(L_ref)
+        close(rc.spd_inverse_from_factor(L_inv), kn["spd_inverse_from_factor"](L_inv), 1e-12)
+        B = A - 2 * np.linalg.eigvalsh(A).max() * np.eye(n)     # indefinite: no factor
+        assert rc.cholesky(B)[1] is False and not kn["factor"](B)[1]
+
+
+@pytest.mark.parametrize("n,m", SIZES)
+def test_equation_twins(kn, n, m):
+    rng = np.random.default_rng(100 + n * 10 + m)
+    for _ in range(10):
+        P, Pbar = spd(rng, n), spd(rng, n, -6, -3)
+        lam, x = 0.1 * rng.normal(size=n), rng.normal(size=n)
+        F = np.eye(n) + 0.05 * rng.normal(size=(n, n))
+        H, R = rng.normal(size=(m, n)), np.diag(10 ** rng.uniform(-3, -1, m))
+        Q = np.diag(10 ** rng.uniform(-6, -4, n))
+        y_res, fx = 0.01 * rng.normal(size=m), rng.normal(size=n)
+        fH = rng.normal(size=(n, n, n)) * 1e-3
+        hess = 0.5 * (fH[0] + fH[0].T)
+        R_inv = np.linalg.inv(R)
+        P_inv = np.linalg.inv(P)
+        # the second-order term of Eq. 11
+        assert kn["trace_term"](hess, Pbar) == pytest.approx(
+            rc.trace_terms(hess[None], np.array([0]), Pbar)[0], rel=1e-12, abs=1e-300)
+        # Eqs. 10, 12, 15: the information matrix
+        A_ref, HtRinv_ref = rc.information(P_inv, H, R_inv)
+        A, HtRinv = kn["information"](P_inv, H, R_inv)
+        close(A_ref, A, 1e-12)
+        close(HtRinv_ref, HtRinv, 1e-12)
+        # Eq. 15, S_bar = s I and a graded S_bar
+        ca_inv = rc.tril_inverse(rc.cholesky(A_ref)[0])
+        cond = np.linalg.cond(A_ref)
+        for S_bar, s in ((2.0 * np.eye(n), 2.0), (np.diag(10.0 ** np.arange(n) / n), 0.0)):
+            gamma = 0.3 / np.linalg.eigvalsh(ca_inv @ S_bar @ ca_inv.T).max()
+            ref, got = rc.eq15_check(A_ref, ca_inv, gamma, S_bar, s), \
+                kn["eq15_check"](A_ref, ca_inv, gamma, S_bar, s)
+            assert got[0] == pytest.approx(ref[0], rel=64 * EPS * cond)
+            assert got[1] == pytest.approx(ref[1], rel=64 * EPS * cond)
+            # the guard's a-priori test
+            for shift in (0.5 / np.linalg.eigvalsh(P @ S_bar).max(),
+                          2.0 / np.linalg.eigvalsh(P @ S_bar).max()):
+                assert kn["shifted_factor_exists"](P_inv, shift, S_bar) == \
+                    rc.prior_allows(P_inv, shift, S_bar)
+        # the EKF's P M^-1 and K by the matrix inversion lemma (Eqs. 10, 12 at gamma = 0)
+        PM_ref = rc.spd_inverse_from_factor(ca_inv)
+        K_ref = rc.gain(PM_ref, HtRinv_ref)
+        ok, K, PM = kn["covariance_form"](P, H, R)
+        assert ok
+        # two algorithms: the reference forms P^-1 and inverts A, the kernel factors
+        # H P H^T + R; they differ by the rounding of both, eps cond(P) cond(A)
+        both = 64 * EPS * cond * np.linalg.cond(P)
+        close(PM_ref, PM, both)
+        close(K_ref, K, both)
+        # Eq. 11, first and second order
+        for second in (False, True):
+            x_post, x_next = kn["predicted_state"](x, fx, F, fH, Pbar, K_ref, y_res, second)
+            close(rc.predicted_state(fx, F, K_ref, y_res, fH, Pbar, second), x_next, 1e-12)
+            close(x + K_ref @ y_res, x_post, 1e-12)
+        # Eq. 12
+        close(rc.predicted_matrix(F, PM_ref, Q), kn["predicted_matrix"](F, PM_ref, Q), 1e-12)
+        # Eq. 13, G = M and G = I (M formed here, as recursion.step forms it)
+        g, S_bar = 0.1, np.eye(n)
+        M = np.eye(n) - g * S_bar @ P + HtRinv_ref @ H @ P
+        cond_F = np.linalg.cond(F @ F.T + 1.3 * np.eye(n))
+        for G_is_M, G in ((True, M), (False, np.eye(n))):
+            lam_ref, ok_ref = rc.multiplier(F, G, lam, HtRinv_ref, y_res, 1.3)
+            ok, lam_next = kn["multiplier"](F, P, lam, g, S_bar, G_is_M, 1.3, HtRinv_ref, H,
+                                            y_res)
+            assert ok and ok_ref
+            close(lam_ref, lam_next, 1e3 * EPS * cond_F * np.linalg.cond(P))
+        # Eq. 14
+        close(rc.quadratic_error(0.9, Pbar, P, lam), kn["quadratic_error"](0.9, Pbar, P, lam),
+              1e-12)
+
+
+def test_measurement_rows_twin(kn):
+    """The kernel's select_rows is recursion's available_rows, residual and innovation_gate
+    in one pass: the same rows, residuals (second-order term included) and rejections."""
+    rng = np.random.default_rng(7)
+    n, m = 6, 4
+    for trial in range(20):
+        P, Pbar = spd(rng, n), spd(rng, n, -6, -3)
+        H, R = rng.normal(size=(m, n)), np.diag(10 ** rng.uniform(-3, -1, m))
+        hx = rng.normal(size=m)
+        hH = rng.normal(size=(m, n, n)) * 1e-3
+        hH = 0.5 * (hH + hH.transpose(0, 2, 1))
+        y = hx + 0.01 * rng.normal(size=m)
+        y[trial % m] = np.nan if trial % 3 == 0 else hx[trial % m] + 50.0   # missing / outlier
+        for second in (False, True):
+            rows = rc.available_rows(y)
+            res = rc.residual(y, hx, hH, Pbar, rows, second)
+            kept, kept_res, rejected = rc.innovation_gate(rows, res, H, R, P, rc.GATE)
+            got_rows, got_res, got_rej = kn["select_rows"](y, hx, H, hH, R, P, Pbar, second,
+                                                           rc.GATE)
+            np.testing.assert_array_equal(kept, got_rows)
+            np.testing.assert_allclose(kept_res, got_res, rtol=1e-12)
+            np.testing.assert_array_equal(rejected, got_rej)
