@@ -572,6 +572,17 @@ def finite_array(a, name):
     return a
 
 
+def measurement(y, m, k):
+    """Step ``k``'s measurement as an (m,) float array, NaN where missing, or a ValueError
+    (the check of every Python-driven step)."""
+    y = np.asarray(y, dtype=float)
+    if y.shape != (m,):
+        raise ValueError(f"step {k}: y must have shape ({m},), got {y.shape}")
+    if np.any(np.isinf(y)):
+        raise ValueError(f"step {k}: y has infinite entries: {y}")
+    return y
+
+
 def finite_scalar(a, name):
     """``a`` as a finite float, or a ValueError naming it."""
     a = finite_array(a, name)
@@ -795,6 +806,13 @@ class Parameters:
     def m(self):
         """Number of measurements."""
         return self.R.shape[0]
+
+    def check_kalman(self, name):
+        """A ValueError unless these are a Kalman filter's parameters (``hinf=False``), as
+        the UKF and the MEKF take them; ``name`` is the filter's."""
+        if self.hinf:
+            raise ValueError(f"the {name} is a Kalman filter: parameters must be those of an "
+                             f"EKF (hinf=False)")
 
     def check_model(self, n, m):
         """A ValueError unless the model has ``n`` states and ``m`` measurements like Q and R."""

@@ -31,15 +31,6 @@ from ehf.core.recursion import (DEFAULT_MARGIN, G_CHOICES, GATE, PAPER_ETA, PAPE
 __all__ = ["ExtendedFilter", "EKF", "EHF", "SOEHF", "FilterError", "RunResult", "run"]
 
 
-def _check_y(y, m, k):
-    y = np.asarray(y, dtype=float)
-    if y.shape != (m,):
-        raise ValueError(f"step {k}: y must have shape ({m},), got {y.shape}")
-    if np.any(np.isinf(y)):
-        raise ValueError(f"step {k}: y has infinite entries: {y}")
-    return y
-
-
 def step(model, parameters, state, y, f_args=(), h_args=(), q_scale=1.0, Q_extra=0.0):
     """One step of the filter ``parameters`` from ``state`` with measurement ``y``.
 
@@ -58,7 +49,7 @@ def step(model, parameters, state, y, f_args=(), h_args=(), q_scale=1.0, Q_extra
         When the step cannot be taken (then ``state`` is, as always, unchanged).
     """
     p, s = parameters, state
-    y = _check_y(y, p.m, s.k)
+    y = recursion.measurement(y, p.m, s.k)
     x, n, m = s.x, p.n, p.m
     with np.errstate(over="ignore", invalid="ignore"):
         values = {"f": (model.f(x, *f_args), (n,)), "F": (model.F(x, *f_args), (n, n)),

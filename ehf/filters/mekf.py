@@ -258,9 +258,7 @@ def _check(parameters, state):
     if not isinstance(parameters, Parameters):
         raise ValueError(f"parameters must be an ehf.core.recursion.Parameters, got "
                          f"{type(parameters).__name__}")
-    if parameters.hinf:
-        raise ValueError("the MEKF is a Kalman filter: parameters must be those of an EKF "
-                         "(hinf=False)")
+    parameters.check_kalman("MEKF")
     parameters.check_model(6, 4)
     if not isinstance(state, MekfState):
         raise ValueError(f"state must be an MekfState, got {type(state).__name__}")

@@ -303,22 +303,11 @@ def _evaluate(fn, name, points, args, shape, n, m):
     return out
 
 
-def _check_y(y, m, k):
-    y = np.asarray(y, dtype=float)
-    if y.shape != (m,):
-        raise ValueError(f"step {k}: y must have shape ({m},), got {y.shape}")
-    if np.any(np.isinf(y)):
-        raise ValueError(f"step {k}: y has infinite entries: {y}")
-    return y
-
-
 def _check_parameters(parameters, weights):
     if not isinstance(parameters, Parameters):
         raise ValueError(f"parameters must be an ehf.core.recursion.Parameters, got "
                          f"{type(parameters).__name__}")
-    if parameters.hinf:
-        raise ValueError("the UKF is a Kalman filter: parameters must be those of an EKF "
-                         "(hinf=False)")
+    parameters.check_kalman("UKF")
     if weights.n != parameters.n:
         raise ValueError(f"the sigma weights are for {weights.n} states but Q is "
                          f"{parameters.Q.shape}")
@@ -359,7 +348,7 @@ def step(model, parameters, weights, state, y, f_args=(), h_args=(), q_scale=1.0
     p, s, W = parameters, state, weights
     res = plain_residual if residual is None else residual
     n, m, k = p.n, p.m, s.k
-    y = _check_y(y, m, k)
+    y = recursion.measurement(y, m, k)
     rows = recursion.available_rows(y)
     rejected = np.zeros(m, dtype=np.bool_)
     y_res = np.full(m, np.nan)
