@@ -130,7 +130,7 @@ def _parser(prog="python -m ehf"):
     c.add_argument("--impossible", choices=("raise", "missing"), default="raise",
                    help="physically impossible values in the record (angles beyond +-180 deg): "
                         "stop with their line, or treat them as missing and count them")
-    c.add_argument("--engine", choices=opt.ENGINES, default="auto",
+    c.add_argument("--engine", choices=opt.ENGINES, default=opt.ENGINE,
                    help="numba (compiled), numpy (the generic reference filters), or auto: "
                         "numba when installed")
     c.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
@@ -434,7 +434,7 @@ def campaign(args):
         seeds=seeds, gammas=None if gammas is None else tuple(float(g) for g in gammas),
         S_bars=None if S_bars is None else
         tuple(v if isinstance(v, list) else _s_bar(str(v)) for v in S_bars),
-        duration=given("duration"), options=options, engine=given("engine") or "auto",
+        duration=given("duration"), options=options, engine=given("engine") or opt.ENGINE,
         grid=(("infeasible", tuple(policies)),) if policies else ())
     from ehf.studies.store import Store
     store = Store(store)

@@ -30,7 +30,7 @@ from ehf.filters import registry
 from ehf.runs import pipeline
 from ehf.models.cbers2 import STATE, SYMBOLS, UNITS
 from ehf.runs.metrics import nees_band, nees_blocks, nominal_share, rmse_table
-from ehf.runs.options import S_BAR, Options
+from ehf.runs.options import ENGINE, Options, S_BAR
 from ehf.apps.plots import COLORS, LABELS, STYLES, add_footer, offscale_notes, provenance, robust_range
 
 #: The menu of filter sets (:func:`ehf.filters.registry.explorer_choices`): the paper's three first.
@@ -130,7 +130,7 @@ class Explorer:
         Wall time of the last update: in all, of the filters, of drawing and encoding.
     """
 
-    def __init__(self, records=None, engine="auto"):
+    def __init__(self, records=None, engine=ENGINE):
         import ipywidgets as w
 
         self.records = records or {name: data.load(data.shipped(name)) for name in data.RECORDS}

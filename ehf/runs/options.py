@@ -29,6 +29,9 @@ from ehf.models.cbers2.tuning import PAPER, S_BAR
 FILTERS, PAPER_FILTERS = registry.NAMES, registry.PAPER
 #: How a run is computed: compiled with numba, the numpy reference, or numba when installed.
 ENGINES = ("auto",) + registry.ENGINES
+#: The engine of every entry point unless told: numba where it is installed, else numpy
+#: with a warning (:func:`ehf.runs.pipeline.resolve_engine`).
+ENGINE = ENGINES[0]
 
 __all__ = ["Options", "FILTERS", "PAPER_FILTERS", "ENGINES", "POLICIES", "G_CHOICES", "KINEMATICS",
            "DSS_FORMS", "S_BAR", "PAPER", "check_filters"]

@@ -23,7 +23,7 @@ from ehf.filters import extended as reference, registry
 from ehf.models.cbers2 import tuning
 from ehf.runs import energy as eq6, metrics
 from ehf.models.cbers2 import GYRO, MEASUREMENTS, STATE, SUN
-from ehf.runs.options import ENGINES, GAMMA_MAX, Options
+from ehf.runs.options import ENGINE, ENGINES, GAMMA_MAX, Options
 from ehf.core.recursion import FilterError
 
 ESTIMATE_COLUMNS = (("t", "filter") + STATE + tuple(f"P_{s}" for s in STATE) + ("feasible",))
@@ -94,7 +94,7 @@ def arrays(record, gap_factor=data.GAP_FACTOR):
                   dt_nominal=float(nominal), time=report)
 
 
-def resolve_engine(engine="auto"):
+def resolve_engine(engine=ENGINE):
     """``"numba"`` or ``"numpy"`` for an engine name; ``"auto"`` warns when it falls back.
 
     Nothing here imports numba: ``"auto"`` only asks whether it is installed.
@@ -122,7 +122,7 @@ def workers_for(tasks, engine, workers=None):
     return max(1, min(tasks, workers or os.cpu_count() or 1))
 
 
-def run_arrays(a, filter="soehf", options=Options(), engine="auto", progress=None):
+def run_arrays(a, filter="soehf", options=Options(), engine=ENGINE, progress=None):
     """Run one filter on the arrays of a record (:func:`arrays`).
 
     Parameters
@@ -183,7 +183,7 @@ def to_frame(t, filter, result):
     return pd.DataFrame(cols, columns=list(ESTIMATE_COLUMNS))
 
 
-def run(record, filter="soehf", options=Options(), engine="auto"):
+def run(record, filter="soehf", options=Options(), engine=ENGINE):
     """Run ``"ekf"``, ``"ehf"`` or ``"soehf"`` on a CBERS-2 record.
 
     Parameters
@@ -209,7 +209,7 @@ def run(record, filter="soehf", options=Options(), engine="auto"):
     return to_frame(record["t"].to_numpy(dtype=float), filter, result)
 
 
-def energy(a, options, engine="auto"):
+def energy(a, options, engine=ENGINE):
     """What the energy ratio of Eq. 6 needs from a record with truth, or None.
 
     Returns ``(w, v, weights)``: the disturbances the truth implies under the model
@@ -283,7 +283,7 @@ def stop_message(filter, t, failure):
     return f"{filter} stopped at step {failure.step} (t = {t[failure.step]:.10g} s): {failure}"
 
 
-def compare(record, filters=registry.PAPER, options=Options(), engine="auto", progress=None,
+def compare(record, filters=registry.PAPER, options=Options(), engine=ENGINE, progress=None,
             workers=None):
     """Run several filters on one record; return estimates, metrics and the raw results.
 
@@ -365,7 +365,7 @@ def compare(record, filters=registry.PAPER, options=Options(), engine="auto", pr
     return pd.concat(frames, ignore_index=True), pd.concat(rows, ignore_index=True), results
 
 
-def resolve_gamma(a, filters, options, engine="auto"):
+def resolve_gamma(a, filters, options, engine=ENGINE):
     """``options`` with ``gamma = "max"`` (:data:`ehf.runs.options.GAMMA_MAX`) replaced by its
     value on the record ``a``: the smallest :func:`gamma_limit` of the H-infinity filters
     among ``filters`` (0 where there is none); other options as they are."""
@@ -376,7 +376,7 @@ def resolve_gamma(a, filters, options, engine="auto"):
                                       for f in filters if registry.is_hinf(f)), default=0.0))
 
 
-def gamma_limit(record, filter="ehf", options=Options(), rtol=0.01, engine="auto"):
+def gamma_limit(record, filter="ehf", options=Options(), rtol=0.01, engine=ENGINE):
     """The largest gamma for which Eq. 15 holds at every step of the whole run that uses it.
 
     Unlike the per-step ``gamma_max`` of a run (the largest gamma that step alone would
@@ -410,7 +410,7 @@ def gamma_limit(record, filter="ehf", options=Options(), rtol=0.01, engine="auto
                            rtol, engine)
 
 
-def limit_on_arrays(a, filter="ehf", options=Options(), rtol=0.01, engine="auto"):
+def limit_on_arrays(a, filter="ehf", options=Options(), rtol=0.01, engine=ENGINE):
     """:func:`gamma_limit` on a record's :func:`arrays`."""
     if not registry.is_hinf(filter):
         raise ValueError(f"gamma_limit needs an H-infinity filter ({', '.join(registry.HINF)}), "

@@ -47,9 +47,9 @@ from ehf.filters import registry
 from ehf.models.cbers2 import simulate as sim
 from ehf.models.cbers2 import STATE
 from ehf.runs.scoring import MC_COLUMNS, score_record
-from ehf.runs.options import Options
+from ehf.runs.options import ENGINE, Options
 from ehf.runs.pipeline import arrays, resolve_engine
-from ehf.studies.store import COLUMNS, KEY, Store
+from ehf.studies.store import KEY, Store
 
 #: Tasks in flight per worker: enough to keep every worker busy while results are written.
 IN_FLIGHT_PER_WORKER = 2
@@ -186,7 +186,7 @@ class Campaign:
     S_bars: tuple | None = None
     duration: float | None = None
     options: Options = field(default_factory=Options)
-    engine: str = "auto"
+    engine: str = ENGINE
     grid: tuple = ()
 
     def __post_init__(self):

@@ -43,7 +43,7 @@ from ehf.filters import registry
 from ehf.models.cbers2 import simulate as sim, tuning
 from ehf.runs import metrics, pipeline
 from ehf.models.cbers2 import OMEGA0, STATE
-from ehf.runs.options import Options
+from ehf.runs.options import ENGINE, Options
 from ehf.core.recursion import FilterError
 
 #: The filters of the ladder, in its order.
@@ -110,7 +110,7 @@ class Variant:
     gamma: float = 0.0
 
 
-def variants(record, options, s_bars=S_BARS, fraction=GAMMA_FRACTION, engine="auto",
+def variants(record, options, s_bars=S_BARS, fraction=GAMMA_FRACTION, engine=ENGINE,
              filters=FILTERS):
     """The rungs for a scenario: the Kalman filters, then EHF and SOEHF per S_bar at
     ``fraction`` x the whole-record gamma limit of ``record``."""
@@ -189,7 +189,7 @@ class Ladder:
 
 
 def run_scenario(name, scenario, options=Options(), n_runs=30, base_seed=BASE_SEED,
-                 ukf_runs=UKF_RUNS, engine="auto", workers=None, rungs=None, filters=FILTERS):
+                 ukf_runs=UKF_RUNS, engine=ENGINE, workers=None, rungs=None, filters=FILTERS):
     """Run the ladder on ``n_runs`` seeded records of one scenario.
 
     Parameters
@@ -266,7 +266,7 @@ def run_scenario(name, scenario, options=Options(), n_runs=30, base_seed=BASE_SE
     return Ladder(errors, runs, nees)
 
 
-def run(names=None, n_runs=30, base_seed=BASE_SEED, ukf_runs=UKF_RUNS, engine="auto",
+def run(names=None, n_runs=30, base_seed=BASE_SEED, ukf_runs=UKF_RUNS, engine=ENGINE,
         workers=None, ukf_scenarios=UKF_SCENARIOS):
     """:func:`run_scenario` on each of the ladder's :func:`scenarios` (default: all); the
     UKF on ``ukf_runs`` records (None: all) of ``ukf_scenarios`` (None: all)."""
@@ -381,7 +381,7 @@ def cost_table(ladder):
 
 # ----------------------------------------------------------------------------- Q sweep
 
-def q_sweep(name, scales, n_runs=30, base_seed=BASE_SEED, engine="auto", workers=None,
+def q_sweep(name, scales, n_runs=30, base_seed=BASE_SEED, engine=ENGINE, workers=None,
             compare=("ehf|attitude", "soehf|attitude"), ladder=None):
     """The EKF with its Q scaled, on the ladder's records of scenario ``name``.
 

@@ -18,7 +18,7 @@ from ehf.filters import registry
 from ehf.models.cbers2 import simulate as sim
 from ehf.models.cbers2 import STATE
 from ehf.runs.metrics import error_metrics
-from ehf.runs.options import Options
+from ehf.runs.options import ENGINE, Options
 from ehf.runs.pipeline import arrays, resolve_engine, run_arrays, workers_for
 from ehf.runs.scoring import MC_COLUMNS, score_record
 from ehf.core.recursion import FilterError
@@ -30,7 +30,7 @@ def run_seeds(n_runs, base_seed=1000):
 
 
 def monte_carlo(n_runs=40, scenario=sim.DEFAULT, filters=registry.PAPER, options=Options(),
-                base_seed=1000, duration=None, engine="auto", workers=None, scheduler=None,
+                base_seed=1000, duration=None, engine=ENGINE, workers=None, scheduler=None,
                 store=None):
     """Run ``filters`` on ``n_runs`` simulated records.
 
@@ -141,7 +141,7 @@ def paired_ratio(mc, a="soehf", b="ekf", states=("eps_x", "eps_y", "eps_z")):
 
 
 def gamma_sweep(gammas, n_runs=10, scenario=sim.DEFAULT, filters=("ehf", "soehf"),
-                options=Options(), base_seed=2000, duration=None, engine="auto", workers=None,
+                options=Options(), base_seed=2000, duration=None, engine=ENGINE, workers=None,
                 scheduler=None, store=None):
     """Monte Carlo at each ``gamma`` (the other options as given): mean RMSE, feasible
     share and divergences.
@@ -225,7 +225,7 @@ def verdict(paired, a="SOEHF", b="EKF", negligible=0.01):
 
 def policy_study(policies=("bound", "ekf", "guard"), scenarios=("default", "stress"),
                  n_runs=30, filters=("ehf", "soehf"), options=Options(), base_seed=1000,
-                 engine="auto", workers=None, scheduler=None, store=None):
+                 engine=ENGINE, workers=None, scheduler=None, store=None):
     """Which Eq. 15 policy lets the H-infinity filters finish, and how well they do.
 
     Every policy runs on the same seeded records of each scenario, beside the EKF.
