@@ -44,6 +44,7 @@ from ehf.models.cbers2 import simulate as sim, tuning
 from ehf.runs import metrics, pipeline
 from ehf.models.cbers2 import OMEGA0, STATE
 from ehf.runs.options import ENGINE, Options
+from ehf.studies.stats import paired_bootstrap
 from ehf.core.recursion import FilterError
 
 #: The filters of the ladder, in its order.
@@ -62,7 +63,6 @@ LARGE_YAW_SIGMA = 30.0
 #: Seeds of the ladder's records: ``BASE_SEED, BASE_SEED + 1, ...``.
 BASE_SEED = 5000
 #: Bootstrap resamples and seed of the paired intervals.
-RESAMPLES, BOOT_SEED = 2000, 0
 #: The misspecified scenarios of the ladder (``ehf.models.cbers2.simulate.MISSPECIFIED`` but large_yaw).
 MISSPECIFIED = ("noise3x", "heavy_tails", "arw3x", "bias_ramp", "misaligned")
 
@@ -290,31 +290,6 @@ def summary_errors(errors):
     out = pd.DataFrame({"rmse": g["rmse"].apply(lambda r: float(np.sqrt(np.mean(r**2)))),
                         "max_error": g["max_error"].max()}).reset_index()
     return out
-
-
-def paired_bootstrap(a, b, resamples=RESAMPLES, seed=BOOT_SEED):
-    """Median of the paired ratios ``a / b`` with its 95 % bootstrap interval.
-
-    Parameters
-    ----------
-    a, b : array_like
-        The same runs scored by two filters (NaN pairs are dropped).
-
-    Returns
-    -------
-    dict
-        ``median, low, high, share_below_1, n``.
-    """
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    ratio = a / b
-    ratio = ratio[np.isfinite(ratio)]
-    if ratio.size == 0:
-        return dict(median=np.nan, low=np.nan, high=np.nan, share_below_1=np.nan, n=0)
-    rng = np.random.default_rng(seed)
-    boot = np.median(rng.choice(ratio, size=(resamples, ratio.size)), axis=1)
-    return dict(median=float(np.median(ratio)), low=float(np.quantile(boot, 0.025)),
-                high=float(np.quantile(boot, 0.975)), share_below_1=float(np.mean(ratio < 1)),
-                n=int(ratio.size))
 
 
 def error_table(ladder, block="attitude", value="rmse", base="ekf"):

@@ -21,6 +21,7 @@ from ehf.runs.metrics import error_metrics
 from ehf.runs.options import ENGINE, Options
 from ehf.runs.pipeline import arrays, resolve_engine, run_arrays, workers_for
 from ehf.runs.scoring import MC_COLUMNS, score_record
+from ehf.studies.stats import paired_bootstrap
 from ehf.core.recursion import FilterError
 
 
@@ -122,21 +123,16 @@ def paired_ratio(mc, a="soehf", b="ekf", states=("eps_x", "eps_y", "eps_z")):
         ratio < 1), ``n`` paired runs, and a 95 % bootstrap interval of the median
         (``low``, ``high``; 2000 resamples, seed 0).
     """
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(0)          # one stream for every state, in turn
     rows = []
     for s in states:
         sub = mc[(mc["state"] == s) & ~mc["diverged"]]
         pa = sub[sub["filter"] == a].set_index("run")["rmse"]
         pb = sub[sub["filter"] == b].set_index("run")["rmse"]
-        ratio = (pa / pb).dropna().to_numpy()
-        if ratio.size == 0:
-            rows.append(dict(state=s, median=np.nan, low=np.nan, high=np.nan,
-                             share_a_better=np.nan, n=0))
-            continue
-        boot = np.median(rng.choice(ratio, size=(2000, ratio.size)), axis=1)
-        rows.append(dict(state=s, median=float(np.median(ratio)),
-                         low=float(np.quantile(boot, 0.025)), high=float(np.quantile(boot, 0.975)),
-                         share_a_better=float(np.mean(ratio < 1)), n=int(ratio.size)))
+        pa, pb = pa.align(pb, join="inner")
+        r = paired_bootstrap(pa.to_numpy(), pb.to_numpy(), rng=rng)
+        rows.append(dict(state=s, median=r["median"], low=r["low"], high=r["high"],
+                         share_a_better=r["share_below_1"], n=r["n"]))
     return pd.DataFrame(rows).set_index("state")
 
 
