@@ -21,6 +21,10 @@ practitioner would use, and judged by what an H∞ filter promises?
   (`ehf.filters.mekf`). It reports the same φ, θ, ψ and ε.
 - **EHF and SOEHF** (`|identity`: the paper's S̄ = I; `|attitude`: S̄ weighting the attitude errors only) at half the whole-record
   γ limit of the scenario's first record (`ehf.runs.pipeline.gamma_limit`), so that Eq. 15 holds.
+- **AEHF**, the a-posteriori (central) EHF (Hassibi, Sayed & Kailath 1999; `ehf.filters.registry`): the EHF's Riccati recursion
+  (Eq. 12) with the gain P Hᵀ(H P Hᵀ + R)⁻¹ on the *filtered* estimate. For it, Eq. 15 at every step is exactly the condition of
+  the H∞ promise on linear models (`tests/test_guarantee.py`), and its J is scored on the filtered estimate. The same two S̄ and
+  half of its own whole-record γ limit.
 
 **The records.** 30 seeded records per scenario (seeds 5000–5029), each 900 s of the orbit's sunlit pass (from 1300 s after the
 ascending node; the DSS come into view about 150 s in), scored over 450–900 s. They are short so that the notebook needs about 90 s of
@@ -210,6 +214,16 @@ for line in L.soehf_verdict(lad, margin=0.01):
 for line in L.mekf_verdict(lad, margin=0.05):
     print(line)
 """),
+    md("**Does the a-posteriori gain change anything here?** The AEHF against the EHF at the same S̄, paired over the same records "
+       "(median RMSE ratio over the scenarios, smallest and largest):"),
+    code("""
+for S in L.S_BARS:
+    for block in ("attitude", "bias"):
+        t = L.error_table(lad, block, "rmse", base=f"ehf|{S}")
+        r = t[t["variant"] == f"aehf|{S}"]
+        print(f"aehf|{S} vs ehf|{S}, {block} rmse: median ratio {r['ratio'].min():.4g} to {r['ratio'].max():.4g} "
+              f"over {len(r)} scenarios")
+"""),
     md(r"""
 **In words** (the numbers are those printed above):
 
@@ -221,6 +235,9 @@ for line in L.mekf_verdict(lad, margin=0.05):
   - The second-order terms change nothing measurable: the SOEHF and the first-order EHF agree to a hundredth of a percent.
   - Where the MEKF wins (large initial error, slew, the stress record's attitude), no H∞ rung comes near it. They share the EKF's
     small-angle model and its failure.
+- **The a-posteriori EHF is the EHF here**, to the ratios printed above: at these small γ both gains are the Kalman gain to within
+  a fraction of a percent. Its advantage is the theorem (Eq. 15 suffices, on linear models, for its filtered estimate), not these
+  records.
 - **The H∞ bound is vacuous here.** Every run's J is below 1/γ, by more than three orders of magnitude: a γ at which these
   filters run at every step is so small that the bound says nothing about these records. It is not a theorem either: the a-priori
   condition held at every step, but the EHF and SOEHF are nonlinear filters, for which no theorem bounds J, and 30 random records
