@@ -81,7 +81,7 @@ def test_without_a_writable_cache_the_compiled_engine_runs_uncached_with_a_notic
     env = dict(os.environ, XDG_CACHE_HOME="/proc/version/cache", HOME="/proc/version")
     env.pop("EHF_CACHE_DIR", None)
     env.pop("NUMBA_CACHE_DIR", None)
-    code = ("import ehf.filters.fast as f; from ehf import pipeline, simulate; "
+    code = ("import ehf.filters.fast as f; from ehf.runs import pipeline; from ehf.models.cbers2 import simulate; "
             "r = pipeline.run_arrays(pipeline.arrays(simulate.simulate(duration=30.0)), 'ekf', "
             "engine='numba'); print('cache', f.CACHE_DIR, r.x.shape)")
     out = run([sys.executable, "-c", code], cwd=tmp_path, env=env)

@@ -296,7 +296,7 @@ def test_the_manifest_is_written_last_and_describes_the_run(tmp_path):
 
 
 def test_versions_do_not_import_numba():
-    code = "import sys; from ehf import outputs; outputs.versions(); print('numba' in sys.modules)"
+    code = "import sys; from ehf.apps import outputs; outputs.versions(); print('numba' in sys.modules)"
     run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
                          timeout=60, env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert run.stdout.strip() == "False", run.stderr

@@ -11,7 +11,7 @@ orbital frame; measurements ``y = [dss1, dss2, ires_roll, ires_pitch]`` in deg.
 
 Examples
 --------
->>> from ehf import cbers2
+>>> from ehf.models import cbers2
 >>> m = cbers2.model()
 >>> m.F([0, 0, 0, 5.76, 4.64, 2.68], [0, -0.0598, 0], 0.5).shape
 (6, 6)
