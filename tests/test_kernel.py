@@ -28,7 +28,7 @@ def compiled():
 
     @numba.njit
     def step(x, P, Pbar, lam, y, at, Q, R, S_bar, CFG):
-        ws = kernel.workspace(x.shape[0], y.shape[0])
+        ws = kernel.workspace()
         status, detail, min_eig, gamma_max, g, feasible = kernel.step(
             ws, x, P, Pbar, lam, y, at, Q, R, S_bar, CFG[0])
         return (status, detail, min_eig, gamma_max, g, feasible, ws.x_next.copy(),
@@ -37,7 +37,7 @@ def compiled():
 
     @numba.njit
     def smallest(A, start):
-        ws = kernel.workspace(n, m)
+        ws = kernel.workspace()
         return kernel.smallest_eigenvalue(A, start, ws.T, ws.d, ws.c)
 
     return step, smallest
@@ -138,22 +138,6 @@ def test_kernel_step_equals_recursion_step(compiled, rung, S_bar, policy):
     assert OK in statuses
     if policy == RAISE and rung != "ekf":
         assert recursion.EQ15_FAILED in statuses         # the infeasible gammas were reached
-
-
-@pytest.mark.parametrize("rung", RUNGS)
-@pytest.mark.parametrize("sizes", [(2, 1), (3, 2), (9, 5)])
-def test_kernel_step_runs_at_any_size(compiled, rung, sizes):
-    """The kernel takes its sizes from its arrays: the same step as recursion's at sizes
-    other than CBERS-2's, S_bar = I and a graded one, missing rows included."""
-    k, q = sizes
-    rng = np.random.default_rng(zlib.crc32(f"{rung} {sizes}".encode()))
-    for trial in range(6):
-        missing = () if trial % 2 == 0 else (q - 1,)
-        inputs = case(rng, missing=missing, second=RUNGS[rung]["second"], n=k, m=q)
-        S_bar = np.eye(k) if trial % 3 else np.diag(10.0 ** np.arange(k))
-        gamma = eq15_limit(inputs, S_bar) * 10 ** rng.uniform(-1, 1)
-        ref, got = both(compiled, inputs, rung, gamma, S_bar, GUARDED)
-        assert_same(ref, got)
 
 
 def test_kernel_gate_and_G_choice_equal_recursion(compiled):

@@ -55,13 +55,13 @@ def kn():
 
     @numba.njit
     def eq15_check(A, A_factor_inv, gamma, S_bar, s_scalar):
-        ws = k.workspace(A.shape[0], 1)
+        ws = k.workspace()
         return k.eq15_check(A, A_factor_inv, gamma, S_bar, s_scalar, ws.W, ws.T, ws.d, ws.c)
 
     @numba.njit
     def covariance_form(P, H_k, R_k):
         n, q = P.shape[0], H_k.shape[0]
-        ws = k.workspace(n, q)
+        ws = k.workspace()
         K, PM_inv = np.zeros((n, q)), np.zeros((n, n))
         ok = k.covariance_form(P, q, H_k, R_k, ws.T, ws.E, ws.L, ws.L_inv, ws.R_inv, K, PM_inv)
         return ok, K, PM_inv
@@ -84,7 +84,7 @@ def kn():
     @numba.njit
     def multiplier(F, P, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res):
         n, q = F.shape[0], H_k.shape[0]
-        ws = k.workspace(n, q)
+        ws = k.workspace()
         ws.HtRinv[:, :q] = HtRinv
         ws.H_k[:q] = H_k
         ws.y_res[:q] = y_res
@@ -107,7 +107,7 @@ def kn():
     @numba.njit
     def select_rows(y, hx, H, hH, R, P, Pbar, second, gate):
         n, m = P.shape[0], R.shape[0]
-        ws = k.workspace(n, m)
+        ws = k.workspace()
         at = rc.ModelAt(np.zeros(n), np.zeros((n, n)), np.zeros((n, n, n)), hx, H, hH)
         q = k.select_rows(ws, y, at, R, P, Pbar, second, gate)
         return ws.rows[:q].copy(), ws.y_res[:q].copy(), ws.rejected.copy()
@@ -132,7 +132,7 @@ def close(a, b, tol):
     assert np.abs(a - b).max() <= tol * (np.abs(a).max() + 1e-300)
 
 
-SIZES = [(6, 4), (3, 2), (8, 5)]
+SIZES = [(6, 4)]        # the sizes the kernel is compiled for (ehf.core.kernel.N_X, N_Y)
 
 
 @pytest.mark.parametrize("n,m", SIZES)

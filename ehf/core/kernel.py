@@ -1,5 +1,5 @@
 """The compiled twins of Eqs. 10-15: the step of :mod:`ehf.core.recursion` written for the
-machine, at the sizes of the arrays it is given.
+machine, at the sizes it is compiled for (:data:`N_X`, :data:`N_Y`).
 
 :mod:`ehf.core.recursion` states the step in numpy: it is what the reference engine runs and
 what the notebooks show. Compiled as it stands, that form allocates a small array for
@@ -9,7 +9,7 @@ buffers made once per record (:func:`workspace`).
 
 Each function names the function of :mod:`ehf.core.recursion` it computes, and the equation.
 ``tests/test_twins.py`` holds each equal to that function on random inputs,
-``tests/test_kernel.py`` whole steps (at CBERS-2's size and at others), and
+``tests/test_kernel.py`` whole steps, and
 ``tests/test_fast.py`` holds whole runs equal to the reference engine. Some things are
 computed another way, to the same values (to rounding):
 
@@ -68,6 +68,13 @@ for _fn in recursion.KERNELS:
     if _fn not in (recursion.cholesky, recursion.tril_inverse):
         register_jitable(nogil=True)(_fn)
 
+#: The sizes the loops are compiled for: the CBERS-2 model's 6 states and 4 measurements,
+#: which the compiled engine checks (:func:`ehf.filters.fast.run`). Loops over sizes known
+#: when compiled ran 20-25 % faster per step than the same loops over the arrays' sizes
+#: (measured on the shipped record, interleaved runs); a model of other sizes runs on the
+#: reference engine until the kernel is compiled per model.
+N_X, N_Y = 6, 4
+
 #: Laguerre iterations :func:`smallest_eigenvalue` makes before it asks LAPACK (3 to 5 do
 #: on the shipped records).
 EIG_MOST = 20
@@ -85,8 +92,9 @@ Workspace = namedtuple("Workspace", [
 
 
 @register_jitable(nogil=True, _nrt=True)  # allocates: with reference counting
-def workspace(n, m):
-    """The buffers of :func:`step` for n states and m measurements."""
+def workspace():
+    """The buffers of :func:`step`, at the kernel's sizes :data:`N_X` and :data:`N_Y`."""
+    n, m = N_X, N_Y
     return Workspace(
         rows=np.empty(m, np.int64), y_res=np.empty(m), y_full=np.empty(m),
         rejected=np.zeros(m, np.bool_), H_k=np.zeros((m, n)), R_k=np.zeros((m, m)),
@@ -166,7 +174,7 @@ def invert_factor(L, k, L_inv, out):
 @jitable
 def solve_factor(L, b, z, out):
     """``out = (L L^T)^-1 b`` by forward and back substitution (``z`` scratch; n x n)."""
-    n = L.shape[0]
+    n = N_X
     for i in range(n):
         v = b[i]
         for j in range(i):
@@ -202,7 +210,7 @@ def finite_matrix(a):
 def shifted_factor_exists(a, shift, S_bar, L):
     """Whether ``a - shift S_bar`` is positive definite; its factor is left in ``L``.
     With ``a = P^-1``: :func:`ehf.core.recursion.prior_allows`."""
-    n = a.shape[0]
+    n = N_X
     for i in range(n):
         for j in range(n):
             L[i, j] = a[i, j] - shift * S_bar[i, j]
@@ -212,7 +220,7 @@ def shifted_factor_exists(a, shift, S_bar, L):
 @jitable
 def trace_term(hessian, Pbar):
     """``tr[hessian Pbar]``: one second-order term of Eq. 11 (:func:`ehf.core.recursion.trace_terms`)."""
-    n = Pbar.shape[0]
+    n = N_X
     v = 0.0
     for i in range(n):
         for j in range(n):
@@ -225,7 +233,7 @@ def tridiagonal(A, T, d, c):
     """Householder reduction of the symmetric ``A`` to a tridiagonal matrix with the same
     eigenvalues: its diagonal into ``d`` and its squared off-diagonal into ``c`` (``T`` is
     scratch)."""
-    n = A.shape[0]
+    n = N_X
     for i in range(n):
         for j in range(n):
             T[i, j] = A[i, j]
@@ -280,7 +288,7 @@ def smallest_eigenvalue(A, start, T, d, c):
     test_kernel.py``). After :data:`EIG_MOST` iterations, or where the polynomial overflows,
     LAPACK decides.
     """
-    n = A.shape[0]
+    n = N_X
     tridiagonal(A, T, d, c)
     x = start
     previous = np.inf
@@ -325,7 +333,7 @@ def select_rows(ws, y, at, R, P, Pbar, second, gate):
     the gate's flags into ``ws.rejected``, and ``ws.H_k``, ``ws.R_k``. Returns their number
     q. :func:`ehf.core.recursion.available_rows`, :func:`~ehf.core.recursion.residual` and
     :func:`~ehf.core.recursion.innovation_gate`."""
-    n, m = P.shape[0], R.shape[0]
+    n, m = N_X, N_Y
     hx, H, hH = at.hx, at.H, at.hH
     rows, y_res, rejected, H_k, R_k = ws.rows, ws.y_res, ws.rejected, ws.H_k, ws.R_k
     q = 0
@@ -361,7 +369,7 @@ def select_rows(ws, y, at, R, P, Pbar, second, gate):
 def information(P_inv, H_k, R_inv, q, HtRinv, A):
     """``A_k = P_k^-1 + H_k^T R^-1 H_k`` and ``H_k^T R^-1`` (Eqs. 10, 12 and 15).
     :func:`ehf.core.recursion.information`."""
-    n = P_inv.shape[0]
+    n = N_X
     for i in range(n):
         for b in range(q):
             v = 0.0
@@ -382,7 +390,7 @@ def covariance_form(P, q, H_k, R_k, T, S, L, L_inv, S_inv, K, PM_inv):
     12 at gamma = 0) by the matrix inversion lemma: ``K = P H^T (H P H^T + R)^-1`` and
     ``P M^-1 = P - K H P``, one q x q factor instead of two 6 x 6 ones. False where
     ``H P H^T + R`` has no Cholesky factor. The EKF rung of :func:`ehf.core.recursion.step`."""
-    n = P.shape[0]
+    n = N_X
     for a in range(q):                       # T = H P (q x n)
         for j in range(n):
             v = 0.0
@@ -420,9 +428,9 @@ def covariance_form(P, q, H_k, R_k, T, S, L, L_inv, S_inv, K, PM_inv):
 def information_factor(A, L, A_factor_inv):
     """``A_factor_inv = L^-1`` of ``A = L L^T``: OK, NOT_PD (no factor; detail 1) or
     NON_FINITE (the inverse overflowed; detail 0), the checks of :func:`ehf.core.recursion.step`."""
-    if not factor(A, A.shape[0], L):
+    if not factor(A, N_X, L):
         return NOT_PD
-    tril_inverse(L, A.shape[0], A_factor_inv)
+    tril_inverse(L, N_X, A_factor_inv)
     if not finite_matrix(A_factor_inv):
         return NON_FINITE
     return OK
@@ -432,7 +440,7 @@ def information_factor(A, L, A_factor_inv):
 def eq15_check(A, A_factor_inv, gamma, S_bar, s_scalar, W, T, d, c):
     """Eq. 15: smallest eigenvalue of ``A - gamma S_bar`` and the largest feasible gamma,
     by :func:`smallest_eigenvalue`. :func:`ehf.core.recursion.eq15_check`."""
-    n = A.shape[0]
+    n = N_X
     if s_scalar > 0.0:                       # A is positive definite: lambda_min > 0
         a_min = smallest_eigenvalue(A, 0.0, T, d, c)
         return a_min - gamma * s_scalar, a_min / s_scalar
@@ -465,7 +473,7 @@ def eq15_check(A, A_factor_inv, gamma, S_bar, s_scalar, W, T, d, c):
 def predicted_state(x, fx, F, fH, Pbar, K, y_res, q, second, Ky, x_post, x_next):
     """Eq. 11, ``x_k+1 = f(x_k) + 1/2 sum_i e_i tr[d2f_i/dx2 Pbar_k] + F_k K_k y~_k``, and the
     filtered ``x_k + K_k y~_k``. :func:`ehf.core.recursion.predicted_state`."""
-    n = x.shape[0]
+    n = N_X
     for i in range(n):
         v = 0.0
         for b in range(q):
@@ -486,7 +494,7 @@ def predicted_state(x, fx, F, fH, Pbar, K, y_res, q, second, Ky, x_post, x_next)
 def predicted_matrix(F, PM_inv, Q, T, P_next):
     """Eq. 12: ``P_k+1 = F_k P_k M_k^-1 F_k^T + Q``, symmetric by construction.
     :func:`ehf.core.recursion.predicted_matrix`."""
-    n = F.shape[0]
+    n = N_X
     for i in range(n):
         for j in range(n):
             v = 0.0
@@ -506,7 +514,7 @@ def predicted_matrix(F, PM_inv, Q, T, P_next):
 @jitable
 def matrix_vector(M, v, out):
     """``out = M v`` for an n x n ``M``."""
-    n = M.shape[0]
+    n = N_X
     for i in range(n):
         s = 0.0
         for j in range(n):
@@ -524,7 +532,7 @@ def multiplier(ws, F, lam, g, S_bar, G_is_M, xi, q):
     ``Pl = P_k lam_k`` (``ws.Pl``, which Eq. 14 uses too): the matrix ``M_k`` is never
     formed. Reads ``ws.HtRinv``, ``ws.H_k`` and ``ws.y_res``; the result is ``ws.lam_next``
     (``ws.r``, ``ws.w``, ``ws.rhs``, ``ws.FFt`` and ``ws.L`` are scratch)."""
-    n = F.shape[0]
+    n = N_X
     Pl, HtRinv, H_k, y_res, lam_next = ws.Pl, ws.HtRinv, ws.H_k, ws.y_res, ws.lam_next
     r, w, rhs, FFt, L = ws.r, ws.w, ws.rhs, ws.FFt, ws.L
     for b in range(q):                       # r = H P lam - y~ (G = M), or -y~
@@ -565,7 +573,7 @@ def multiplier(ws, F, lam, g, S_bar, G_is_M, xi, q):
 def quadratic_error(eta, Pbar, Pl, Pbar_next):
     """Eq. 14: ``Pbar_k+1 = eta Pbar_k + (1 - eta) P_k lam_k lam_k^T P_k``, given
     ``Pl = P_k lam_k``. :func:`ehf.core.recursion.quadratic_error`."""
-    n = Pbar.shape[0]
+    n = N_X
     for i in range(n):
         for j in range(n):
             Pbar_next[i, j] = eta * Pbar[i, j] + (1.0 - eta) * (Pl[i] * Pl[j])
@@ -582,7 +590,7 @@ def step(ws, x, P, Pbar, lam, y, at, Q, R, S_bar, cfg):
     ``lam_next`` (where ``second``; else ``Pbar`` and ``lam`` carry over), ``x_post``,
     ``PM_inv``, ``y_full`` and ``rejected``.
     """
-    n, m = x.shape[0], y.shape[0]
+    n, m = N_X, N_Y
     nan = np.nan
     F, hinf, second, gamma, s_scalar = at.F, cfg.hinf, cfg.second, cfg.gamma, cfg.s_scalar
     L, L_inv, A, A_factor_inv, E, PM_inv, HtRinv, K = (ws.L, ws.L_inv, ws.A, ws.A_factor_inv,

@@ -35,8 +35,14 @@ import numba
 
 from ehf.models.cbers2 import _generated as gen
 from ehf.core import kernel, loop, recursion
-from ehf.models.cbers2 import Cbers2Model, N_X, N_Y
+from ehf.core.kernel import N_X, N_Y
+from ehf.models import cbers2
+from ehf.models.cbers2 import Cbers2Model
 from ehf.core.recursion import OK, RunResult
+
+if (cbers2.N_X, cbers2.N_Y) != (N_X, N_Y):           # the kernel is compiled for its sizes
+    raise ImportError(f"the kernel is compiled for {N_X} states and {N_Y} measurements, the "
+                      f"CBERS-2 model has {cbers2.N_X} and {cbers2.N_Y}")
 
 #: Steps per compiled call (:data:`ehf.core.loop.CHUNK`).
 CHUNK = loop.CHUNK
@@ -295,7 +301,7 @@ def _record_loop(variant, inp, W, CFG, x, P, Pbar, lam, k0, out, info):
     at = _model_buffers(n, m)
     nothing = np.full(m, np.nan)
     Qj = np.empty((n, n))
-    ws = kernel.workspace(n, m)
+    ws = kernel.workspace()
     for j in range(inp.Y.shape[0]):
         for i in range(inp.NSUB[j]):
             substep_Q(Qj, inp.QS[j], W.Q, i, inp.GQ[j], W.Q_gap)

@@ -66,7 +66,7 @@ def _loop(variant, start, inp, TRUTH, WIN, Q_gap, job_rec, job_cfg, C, sums):
     nothing = np.full(m, np.nan)
     Qj = np.empty((n, n))
     x, P, Pbar, lam = np.empty(n), np.empty((n, n)), np.empty((n, n)), np.empty(n)
-    ws = kernel.workspace(n, m)
+    ws = kernel.workspace()
     for b in range(job_rec.size):
         r, c = job_rec[b], job_cfg[b]
         cfg = C.CFG[c]
