@@ -26,6 +26,8 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 
+from ehf.data.files import atomic_file
+
 #: The served notebook: the explorer and nothing else.
 APP_SOURCE = "from ehf.apps.explorer import Explorer\n\nexplorer = Explorer()\nexplorer.widget"
 HOST = "127.0.0.1"
@@ -50,9 +52,8 @@ def _write_app(folder):
                              "language_info": {"name": "python"}},
                 "nbformat": 4, "nbformat_minor": 5}
     path = Path(folder) / "explorer.ipynb"
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(notebook))
-    os.replace(tmp, path)
+    with atomic_file(path) as fh:
+        fh.write(json.dumps(notebook).encode())
     return path
 
 

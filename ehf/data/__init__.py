@@ -61,8 +61,6 @@ import bz2
 import gzip
 import io
 import lzma
-import os
-import tempfile
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -70,6 +68,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ehf.data.files import atomic_file
 from ehf.models.cbers2 import GYRO, MEASUREMENTS, OMEGA0, STATE, SUN, dss_angles
 
 REQUIRED = ("t",) + GYRO + SUN + MEASUREMENTS
@@ -465,16 +464,11 @@ def save(df, path):
     frame = validate(df, source=str(path))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    # Whole or absent: written beside the target under a temporary name, then renamed.
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(fd)
-    try:
-        format_frame_for_csv(frame).to_csv(tmp, index=False, float_format=FLOAT_FORMAT,
-                                           na_rep="")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    # Whole or absent, and with the user's umask (files.atomic_file).
+    compression = {".gz": "gzip", ".bz2": "bz2", ".xz": "xz"}.get(path.suffix)
+    with atomic_file(path) as fh:
+        format_frame_for_csv(frame).to_csv(fh, index=False, float_format=FLOAT_FORMAT,
+                                           na_rep="", compression=compression)
     return path
 
 

@@ -4,7 +4,7 @@ Layout of a store folder::
 
     DIR/ehf-store.json             what this folder is (refused if absent from a non-empty folder)
     DIR/parts/part-<ns>-<id>.parquet   one part per batch of finished runs
-    DIR/parts/.part-....tmp        a part being written (never read)
+    DIR/parts/.part-...tmp-<random>  a part being written (never read)
 
 A part is written to a hidden temporary name, flushed to disk and renamed into place,
 so it is whole or absent: the final name *is* the completion marker, and a reader lists
@@ -21,7 +21,6 @@ that holds a key, as a guard against two writers or an interrupted :meth:`Store.
 from __future__ import annotations
 
 import json
-import os
 import time
 import uuid
 from pathlib import Path
@@ -123,16 +122,8 @@ class Store:
         self._create()
         name = f"part-{time.time_ns():020d}-{uuid.uuid4().hex[:8]}.parquet"
         final = self.parts / name
-        tmp = self.parts / f".{name}.tmp"
-        try:
-            with open(tmp, "wb") as fh:
-                pq.write_table(table, fh)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, final)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
+        with atomic_file(final) as fh:
+            pq.write_table(table, fh)
         fsync_dir(self.parts)
         return final
 
