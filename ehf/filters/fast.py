@@ -37,7 +37,6 @@ from ehf.models.cbers2 import _generated as gen
 from ehf.core import kernel, loop, recursion
 from ehf.core.kernel import N_X, N_Y
 from ehf.models import cbers2
-from ehf.models.cbers2 import Cbers2Model
 from ehf.core.recursion import OK, RunResult
 
 if (cbers2.N_X, cbers2.N_Y) != (N_X, N_Y):           # the kernel is compiled for its sizes
@@ -276,14 +275,12 @@ def advance(ws, x, P, Pbar, lam):
             Pbar[a, b] = ws.Pbar_next[a, b]
 
 
-def model_buffers(n, m):
+@_jit
+def _model_buffers(n, m):
     """Buffers for the model's values at a step (:class:`ehf.core.recursion.ModelAt`), zeroed
     once (:func:`_model`)."""
     return recursion.ModelAt(np.empty(n), np.zeros((n, n)), np.zeros((n, n, n)), np.empty(m),
                              np.zeros((m, n)), np.zeros((m, n, n)))
-
-
-_model_buffers = _jit(model_buffers)
 
 
 @_jit
@@ -379,7 +376,7 @@ def run(model, parameters, state, Y, U, S, DT, q_scale=None, substeps=None, gap_
         Eq. 15 failed under ``infeasible="raise"``, or the filter diverged; the same
         message as the reference engine.
     """
-    if not isinstance(model, Cbers2Model):
+    if not isinstance(model, cbers2.Cbers2Model):
         raise ValueError("the compiled engine runs the CBERS-2 model only; use engine='numpy' "
                          "(ehf.filters) for other models")
     parameters.check_model(N_X, N_Y)
