@@ -25,7 +25,7 @@ For each it prints:
 
 Before the campaigns it splits one task's time in this process (no Dask), the median over
 the records of the best of three repeats: simulating the record, ``ehf.runs.pipeline.arrays``,
-the filters (``kernel_s``) and scoring them (the rest of ``ehf.runs.scoring.score_record``),
+the filters (``kernel_s``) and scoring them (the rest of ``ehf.runs.pipeline.score_record``),
 in ms and as a share of the filters' time: what a task adds to its filters.
 """
 
@@ -68,7 +68,7 @@ def task_split(seeds, duration, filters, repeats=3):
     """One task's time in ms, in this process: ``simulate, arrays, filters, scoring``."""
     import numpy as np
     from ehf.models.cbers2 import simulate as sim
-    from ehf.runs.scoring import score_record
+    from ehf.runs.pipeline import score_record
     from ehf.runs.pipeline import arrays
     cmp.warm()
     options = Options(gamma=1e-3)

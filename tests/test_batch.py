@@ -15,7 +15,7 @@ import pytest
 from ehf.models.cbers2 import STATE
 from ehf.runs.metrics import error_metrics, nominal_share
 from ehf.runs.options import Options
-from ehf.runs.pipeline import arrays, nominal_gamma, run_arrays
+from ehf.runs.pipeline import arrays, run_arrays
 from ehf.core.recursion import FilterError
 from ehf.models.cbers2.simulate import simulate
 
@@ -53,7 +53,7 @@ def expected_row(a, filter, options):
                     rejected=int(exc.partial.rejected.sum()),
                     **{f"{c}_{s}": nan for s in STATE for c in ("rmse", "mse_over_P", "mean_P")})
     row = dict(status="ok", step=-1, feasible_share=float(np.mean(res.feasible)),
-               nominal_share=nominal_share(res.gamma_used, nominal_gamma(filter, options)),
+               nominal_share=nominal_share(res.gamma_used, options.nominal_gamma(filter)),
                rejected=int(res.rejected.sum()))
     truth = np.full_like(res.x, np.nan) if a.truth is None else a.truth   # mean P needs none
     m = error_metrics(a.t, res.x, res.P_diag, truth).set_index("state")

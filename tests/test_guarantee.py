@@ -277,24 +277,26 @@ def test_the_a_priori_condition_decides_on_random_systems():
 
 # ----------------------------------------------------------------------------- CBERS-2 runs
 
-def test_compare_reports_the_energy_ratio_beside_its_bound():
+def test_compare_reports_the_energy_ratio_and_says_no_bound_covers_a_nonlinear_run():
     """On the shipped record: J of every filter, from the compiled disturbances, equals the
-    one computed here by hand from the Python ones, and sits beside 1/gamma."""
+    one computed here by hand from the Python ones; the gamma is reported, but no bound:
+    CBERS-2's model is nonlinear, so no theorem covers the run (issue: metrics.csv used to
+    print 1/gamma beside J as if it did)."""
     from ehf import data
-    from ehf.runs import pipeline
+    from ehf.runs import pipeline, scoring
     from ehf.studies import guarantee
     from ehf.runs.options import Options
     record = data.load(data.shipped())
     options = Options(gamma=1e-3)
     _, metrics, results = pipeline.compare(record, options=options)
     first = metrics.drop_duplicates("filter").set_index("filter")
-    assert first.loc["ekf", "energy_bound"] == np.inf
-    assert first.loc["soehf", "energy_bound"] == pytest.approx(1e3)
+    assert not metrics["bound_applies"].any() and metrics["energy_bound"].isna().all()
+    assert first.loc["ekf", "gamma"] == 0.0 and first.loc["soehf", "gamma"] == 1e-3
     a = pipeline.arrays(record)
     n = 400                                       # the Python twin on the first steps
     w_py, v_py = guarantee.disturbances(options.model(), a.truth[:n], a.y[:n],
                                         list(zip(a.u, a.dt))[:n], [(s,) for s in a.s][:n])
-    w, v, weights = pipeline.energy(a, options)
+    w, v, weights = scoring.energy(a, options)
     np.testing.assert_allclose(w[:n - 1], w_py[:n - 1], rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(v[:n], v_py, rtol=1e-12, atol=1e-15)
     S_bar, x0_error, P0, Q, R = weights
@@ -302,7 +304,55 @@ def test_compare_reports_the_energy_ratio_beside_its_bound():
         J = guarantee.energy_ratio(results[name].x_prior - a.truth, S_bar, x0_error, P0, w, Q,
                                    v, R)
         assert first.loc[name, "energy_ratio"] == pytest.approx(J, rel=1e-12)
-        assert 0 < J < first.loc[name, "energy_bound"]
+        assert 0 < J < 1.0 / options.gamma           # far below, though nothing promises it
+
+
+def _linear_run(policy="guard", filter="ehf", gamma=0.05):
+    """A guarded run of ``filter`` on a 2-state linear model, with the options that made it."""
+    from types import SimpleNamespace
+    from ehf.core.recursion import Parameters, State
+    from ehf.filters import extended, registry
+    from ehf.models.examples import Linear
+    from ehf.runs.options import Options
+    rng = np.random.default_rng(3)
+    model = Linear(np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[1.0, 0.0]]))
+    ys = rng.normal(size=(40, 1))
+    p = Parameters(Q=0.01 * np.eye(2), R=np.eye(1), gamma=gamma, infeasible=policy,
+                   **registry.get(filter).rung)
+    result, _ = extended.run(model, p, State.initial(np.zeros(2), np.eye(2)), ys)
+    a = SimpleNamespace(t=np.arange(40.0), substeps=np.ones(40, dtype=np.int64))
+    return result, a, Options(gamma=gamma, infeasible=policy)
+
+
+def test_the_bound_applies_only_where_its_theorem_covers_the_run():
+    """bound_applies: a linear model, an H-infinity filter that ran its own gamma at every
+    step, nothing gated, no gap, and the condition of its estimate: the guard's a-priori
+    test for the paper's filters, Eq. 15 for the a-posteriori EHF. Each condition, broken
+    alone, makes it False."""
+    from ehf.runs.scoring import bound_applies
+    result, a, options = _linear_run()
+    assert np.all(result.gamma_used == 0.05)
+    assert bound_applies("ehf", options, result, a, linear=True)
+    assert not bound_applies("ehf", options, result, a, linear=False)
+    assert not bound_applies("ehf", options, result, a)          # the options' CBERS-2 model
+    assert not bound_applies("ekf", options, result, a, linear=True)
+    for field, index in (("gamma_used", 7), ("rejected", (7, 0))):
+        broken = result.head(len(result.x))
+        getattr(broken, field)[index] = 0.0 if field == "gamma_used" else True
+        assert not bound_applies("ehf", options, broken, a, linear=True), field
+    gap = type(a)(t=a.t, substeps=a.substeps.copy())
+    gap.substeps[5] = 3
+    assert not bound_applies("ehf", options, result, gap, linear=True)
+    assert not bound_applies("ehf", options, result.head(20), a, linear=True)
+    # Eq. 15 at every step is not the paper's filter's condition: without the guard's test,
+    # no promise; for the a-posteriori EHF it is the condition.
+    bounded, a, bounded_options = _linear_run(policy="bound")
+    assert bounded.feasible.all() and not bound_applies("ehf", bounded_options, bounded, a,
+                                                         linear=True)
+    post, a, post_options = _linear_run(policy="bound", filter="aehf")
+    assert post.feasible.all() and bound_applies("aehf", post_options, post, a, linear=True)
+    post.feasible[3] = False
+    assert not bound_applies("aehf", post_options, post, a, linear=True)
 
 
 # ----------------------------------------------------------------------------- the a-posteriori EHF

@@ -44,15 +44,15 @@ def test_nees_of_a_consistent_estimator_lies_in_its_band():
 
 
 def test_score_J_is_the_pipelines_energy_ratio():
-    from ehf.runs import pipeline
+    from ehf.runs import pipeline, scoring
     a = pipeline.arrays(sim.simulate(L.window(sim.DEFAULT, 1300.0, 200.0)))
     o = Options(S_bar="attitude")
     res = pipeline.run_arrays(a, "ekf", o)
-    d = pipeline.energy(a, o)
-    J = L.score(a, res, "ekf", d, pipeline.energy_denominator(d))[2]
-    assert J["attitude"] == pytest.approx(pipeline.energy_ratio(res, a, d), rel=1e-12)
-    d_identity = pipeline.energy(a, Options())
-    assert J["identity"] == pytest.approx(pipeline.energy_ratio(res, a, d_identity), rel=1e-12)
+    d = scoring.energy(a, o)
+    J = L.score(a, res, "ekf", d, scoring.energy_denominator(d))[2]
+    assert J["attitude"] == pytest.approx(scoring.energy_ratio(res, a, d), rel=1e-12)
+    d_identity = scoring.energy(a, Options())
+    assert J["identity"] == pytest.approx(scoring.energy_ratio(res, a, d_identity), rel=1e-12)
 
 
 def test_window_keeps_events_in_their_place_in_the_orbit():

@@ -274,7 +274,7 @@ def compare(args):
                       x0=args.x0, S_bar=_s_bar(args.S_bar), G=args.G,
                       infeasible=args.infeasible, margin=args.margin,
                       kinematics=args.kinematics, dss=args.dss, gate=args.gate)
-    engine = pipeline.resolve_engine(args.engine)
+    engine = opt.resolve_engine(args.engine)
     # Checked before the run; nothing is created until the results are written.
     out = outputs.OutputDir(args.out, force=args.force)
     record = data.load(path, impossible=args.impossible)

@@ -29,8 +29,8 @@ from ehf import data
 from ehf.filters import registry
 from ehf.runs import pipeline
 from ehf.models.cbers2 import STATE, SYMBOLS, UNITS
-from ehf.runs.metrics import nees_band, nees_blocks, nominal_share, rmse_table
-from ehf.runs.options import ENGINE, Options, S_BAR
+from ehf.runs.metrics import nees_band, nees_blocks, rmse_table
+from ehf.runs.options import ENGINE, Options, S_BAR, resolve_engine
 from ehf.apps.plots import COLORS, LABELS, STYLES, add_footer, offscale_notes, provenance, robust_range
 
 #: The menu of filter sets (:func:`ehf.filters.registry.explorer_choices`): the paper's three first.
@@ -135,7 +135,7 @@ class Explorer:
 
         self.records = records or {name: data.load(data.shipped(name)) for name in data.RECORDS}
         self._limits = {}
-        self.engine = pipeline.resolve_engine(engine)
+        self.engine = resolve_engine(engine)
         start = Options()
         style = {"description_width": "initial"}
         common = dict(continuous_update=False, style=style, readout_format=".3g")
@@ -413,16 +413,14 @@ class Explorer:
         return self._limits[key]
 
     def eq15_summary(self):
-        """Per H-infinity filter: share of steps where Eq. 15 held and share of steps that
-        ran the slider's gamma (the Eq. 15 policy ran EKF steps elsewhere)."""
-        rows = {}
-        gamma = self.gamma.value
-        for name, res in self.results.items():
-            if not registry.is_hinf(name):             # a Kalman filter: no Eq. 15
-                continue
-            rows[name] = {"feasible_share": float(np.mean(res.feasible)),
-                          "nominal_share": nominal_share(res.gamma_used, gamma)}
-        return rows
+        """Per H-infinity filter, from the run's metrics (:func:`ehf.runs.scoring.run_summary`):
+        the share of steps where Eq. 15 held, the share that ran the slider's gamma (the
+        Eq. 15 policy ran EKF steps elsewhere), Eq. 6's J and whether the promise
+        J < 1/gamma covers the run (``bound_applies``; never on CBERS-2's nonlinear model)."""
+        first = self.metrics.drop_duplicates("filter").set_index("filter")
+        return {name: {k: first.loc[name, k] for k in ("feasible_share", "nominal_share",
+                                                        "energy_ratio", "bound_applies")}
+                for name in first.index if registry.is_hinf(name)}
 
     def _readout_html(self, filters):
         table = rmse_table(self.metrics)
@@ -433,6 +431,7 @@ class Explorer:
         parts = [f"<b>RMSE against truth</b> (second half of the record)"
                  f"<table><tr><th></th>{head}</tr>{body}</table>", self._nees_html()]
         parts = [p for p in parts if p]
+        linear = bool(getattr(self.options().model(), "linear", False))
         for name, row in self.eq15_summary().items():
             share = row["feasible_share"]
             verdict = "held at every step" if share == 1 else f"held at {100 * share:.1f} % of steps"
@@ -442,7 +441,15 @@ class Explorer:
             where = (f"largest γ for which Eq. 15 holds at every step of a whole run on this "
                      f"record and S̄: {limit:.3g} (the slider is {self.gamma.value / limit:.3g}× it)"
                      if np.isfinite(limit) else "Eq. 15 holds at every step for any γ here")
-            parts.append(f"<b>{LABELS[name]}</b>: Eq. 15 {verdict}; {ran}; {where}")
+            J = row["energy_ratio"]
+            if not np.isfinite(J):
+                promise = ""
+            elif row["bound_applies"]:
+                promise = f"; Eq. 6's J = {J:.3g}, below the promised 1/γ = {1 / self.gamma.value:.3g}"
+            else:
+                promise = (f"; Eq. 6's J = {J:.3g}, which no theorem bounds here "
+                           f"({'a nonlinear model' if not linear else 'the condition failed'})")
+            parts.append(f"<b>{LABELS[name]}</b>: Eq. 15 {verdict}; {ran}; {where}{promise}")
         return "<br>".join(parts)
 
     def nees_summary(self):

@@ -7,6 +7,7 @@ Each offers ``f, F, f_hessians, h, H, h_hessians`` on 1-D states, like
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -15,6 +16,9 @@ import numpy as np
 class Linear:
     """Linear model ``x_{k+1} = F x_k``, ``y_k = H x_k`` (no inputs); its Hessians are zero."""
 
+    #: The H-infinity promise of Eq. 6 is a theorem about such models
+    #: (:func:`ehf.runs.scoring.bound_applies`).
+    linear: ClassVar[bool] = True
     F_matrix: np.ndarray
     H_matrix: np.ndarray
 

@@ -7,7 +7,7 @@ disturbances that produced it.
     J = ----------------------------------------------------------------------------------
         ||x_0 - xhat_0||^2_{P0^-1} + sum_{k=0}^{N-1} ||w_k||^2_{Q^-1} + sum_{k=0}^{N-1} ||v_k||^2_{R^-1}
 
-The pipeline scores every run with it (:func:`ehf.runs.pipeline.energy_ratio`), and the
+The pipeline scores every run with it (:func:`ehf.runs.scoring.energy_ratio`), and the
 linear lab of :mod:`ehf.studies.guarantee` finds its worst case; which estimate and which
 condition the promise ``J < 1/gamma`` needs is said there.
 """

@@ -47,11 +47,15 @@ def error_metrics(t, x, P_diag, truth):
     Returns
     -------
     pandas.DataFrame
-        One row per state: ``state, unit, rmse, mse_over_P, mean_P`` (and ``nees``,
-        :func:`error_scores`).
+        One row per state: ``state, unit`` and :func:`error_scores`' ``rmse, mse_over_P,
+        mean_P, nees, max_error``.
     """
-    return pd.DataFrame({"state": STATE, "unit": STATE_UNITS,
-                         **error_scores(t, x, P_diag, truth)})
+    return score_table(error_scores(t, x, P_diag, truth))
+
+
+def score_table(scores):
+    """Per-state scores (:func:`error_scores`' dict) as the table of :func:`error_metrics`."""
+    return pd.DataFrame({"state": STATE, "unit": STATE_UNITS, **scores})
 
 
 def error_scores(t, x, P_diag, truth):
@@ -60,18 +64,27 @@ def error_scores(t, x, P_diag, truth):
     Returns
     -------
     dict
-        ``rmse, mse_over_P, mean_P, nees``, each an (n,) array over the states: the RMSE
-        over :func:`converged_window`, MSE over the mean of P's diagonal, that mean, and
-        the mean of each state's ``e_i^2 / P_ii``.
+        ``rmse, mse_over_P, mean_P, nees, max_error``, each an (n,) array over the states:
+        the RMSE over :func:`converged_window`, MSE over the mean of P's diagonal
+        (:func:`from_sums`), that mean, the mean of each state's ``e_i^2 / P_ii`` and the
+        largest absolute error.
     """
     w = converged_window(t)
     # np.compress: the rows of boolean indexing, several times faster.
-    squared = (np.compress(w, x, axis=0) - np.compress(w, truth, axis=0))**2
+    error = np.compress(w, x, axis=0) - np.compress(w, truth, axis=0)
+    squared = error**2
     P = np.compress(w, P_diag, axis=0)
-    mse = _column_means(squared)
-    mean_P = _column_means(P)
-    return {"rmse": np.sqrt(mse), "mse_over_P": mse / mean_P, "mean_P": mean_P,
-            "nees": _column_means(squared / P)}
+    scores = from_sums(np.einsum("ij->j", squared), np.einsum("ij->j", P), squared.shape[0])
+    return dict(scores, nees=_column_means(squared / P), max_error=np.max(np.abs(error), axis=0))
+
+
+def from_sums(squared_errors, P_diag, steps):
+    """``rmse, mse_over_P, mean_P`` from the sums over ``steps`` scored steps of each
+    state's squared error and of P's diagonal (the compiled batch loop keeps only these)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mse = squared_errors / steps
+        mean_P = P_diag / steps
+        return {"rmse": np.sqrt(mse), "mse_over_P": mse / mean_P, "mean_P": mean_P}
 
 
 def _column_means(a):

@@ -12,6 +12,8 @@ re-exported here for the user-facing layers.
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,8 +32,29 @@ FILTERS, PAPER_FILTERS = registry.NAMES, registry.PAPER
 #: How a run is computed: compiled with numba, the numpy reference, or numba when installed.
 ENGINES = ("auto",) + registry.ENGINES
 #: The engine of every entry point unless told: numba where it is installed, else numpy
-#: with a warning (:func:`ehf.runs.pipeline.resolve_engine`).
+#: with a warning (:func:`resolve_engine`).
 ENGINE = ENGINES[0]
+
+
+def resolve_engine(engine=ENGINE):
+    """``"numba"`` or ``"numpy"`` for an engine name; ``"auto"`` warns when it falls back.
+
+    Nothing here imports numba: ``"auto"`` only asks whether it is installed.
+    """
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+    installed = importlib.util.find_spec("numba") is not None
+    if engine == "auto":
+        if installed:
+            return "numba"
+        warnings.warn("numba is not installed: running the reference (pure numpy) filters, "
+                      "about 20x slower. pip install numba for the compiled engine.",
+                      RuntimeWarning, stacklevel=3)
+        return "numpy"
+    if engine == "numba" and not installed:
+        raise ImportError("the compiled engine needs numba (pip install numba); "
+                          "use engine='numpy' for the reference engine")
+    return engine
 
 __all__ = ["Options", "FILTERS", "PAPER_FILTERS", "ENGINES", "POLICIES", "G_CHOICES", "KINEMATICS",
            "DSS_FORMS", "S_BAR", "PAPER", "check_filters"]
@@ -188,6 +211,15 @@ class Options:
                                  gate=self.gate)
         p.check_model(cbers2.N_X, cbers2.N_Y)
         return p
+
+    def nominal_gamma(self, filter):
+        """The gamma ``filter`` runs with where nothing bounds it: :attr:`gamma` for an
+        H-infinity filter, 0 for a Kalman filter (what its :meth:`parameters` hold; not
+        built here, which costs about 0.5 ms)."""
+        if self.gamma == GAMMA_MAX:
+            raise ValueError("gamma = 'max' is found from a record: resolve it first with "
+                             "ehf.runs.pipeline.resolve_gamma")
+        return self.gamma if registry.is_hinf(filter) else 0.0
 
     def initial_state(self):
         """The checked initial :class:`ehf.core.recursion.State` (the same for every filter)."""

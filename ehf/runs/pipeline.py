@@ -9,9 +9,8 @@ with :mod:`ehf.runs.metrics`.
 
 from __future__ import annotations
 
-import importlib.util
 import os
-import warnings
+import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -21,9 +20,11 @@ import pandas as pd
 from ehf import data
 from ehf.filters import extended as reference, registry
 from ehf.models.cbers2 import tuning
-from ehf.runs import energy as eq6, metrics
+from ehf.runs import metrics, scoring
 from ehf.models.cbers2 import GYRO, MEASUREMENTS, STATE, SUN
-from ehf.runs.options import ENGINE, ENGINES, GAMMA_MAX, Options
+from ehf.runs.options import ENGINE, GAMMA_MAX, Options, resolve_engine
+from ehf.runs.scoring import (MC_COLUMNS, energy, energy_denominator, energy_ratio,
+                              stop_message)
 from ehf.core.recursion import FilterError
 
 ESTIMATE_COLUMNS = (("t", "filter") + STATE + tuple(f"P_{s}" for s in STATE) + ("feasible",))
@@ -92,27 +93,6 @@ def arrays(record, gap_factor=data.GAP_FACTOR):
     return Arrays(t=t, y=block(MEASUREMENTS), u=block(GYRO), s=block(SUN),
                   dt=intervals / substeps, truth=truth, substeps=substeps,
                   dt_nominal=float(nominal), time=report)
-
-
-def resolve_engine(engine=ENGINE):
-    """``"numba"`` or ``"numpy"`` for an engine name; ``"auto"`` warns when it falls back.
-
-    Nothing here imports numba: ``"auto"`` only asks whether it is installed.
-    """
-    if engine not in ENGINES:
-        raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
-    installed = importlib.util.find_spec("numba") is not None
-    if engine == "auto":
-        if installed:
-            return "numba"
-        warnings.warn("numba is not installed: running the reference (pure numpy) filters, "
-                      "about 20x slower. pip install numba for the compiled engine.",
-                      RuntimeWarning, stacklevel=3)
-        return "numpy"
-    if engine == "numba" and not installed:
-        raise ImportError("the compiled engine needs numba (pip install numba); "
-                          "use engine='numpy' for the reference engine")
-    return engine
 
 
 def workers_for(tasks, engine, workers=None):
@@ -209,80 +189,6 @@ def run(record, filter="soehf", options=Options(), engine=ENGINE):
     return to_frame(record["t"].to_numpy(dtype=float), filter, result)
 
 
-def energy(a, options, engine=ENGINE):
-    """What the energy ratio of Eq. 6 needs from a record with truth, or None.
-
-    Returns ``(w, v, weights)``: the disturbances the truth implies under the model
-    (:func:`ehf.filters.fast.disturbances` / :func:`ehf.runs.energy.disturbances`), ``w`` already
-    divided by ``sqrt(q_scale)`` so that one Q weighs every step, and the weights
-    ``(S_bar, x0_error, P0, Q, R)``. None without truth, or when a gap was bridged (its
-    sub-steps have no truth).
-    """
-    if a.truth is None or np.any(a.substeps > 1):
-        return None
-    model = options.model()
-    if resolve_engine(engine) == "numba":
-        from ehf.filters import fast
-        w, v = fast.disturbances(model, a.truth, a.y, a.u, a.s, a.dt)
-    else:
-        w, v = eq6.disturbances(model, a.truth, a.y, list(zip(a.u, a.dt)),
-                                      [(s,) for s in a.s])
-    P0, Q, R = options.matrices(a.dt_nominal)
-    w = w / np.sqrt(np.maximum(a.q_scale, 1e-300))[:, None]
-    return w, v, (options.S_bar_matrix(), a.truth[0] - np.asarray(options.x0), P0, Q, R)
-
-
-def energy_denominator(disturbance):
-    """The denominator of Eq. 6's J for a record (the same for every filter), or NaN.
-
-    ``disturbance`` is :func:`energy`'s ``(w, v, weights)`` (None without truth).
-    """
-    if disturbance is None:
-        return np.nan
-    w, v, (S_bar, x0e, P0, Q, R) = disturbance
-    try:
-        return eq6.energy_terms(np.zeros((1, len(x0e))), S_bar, x0e, P0, w, Q, v,
-                                            R)["denominator"]
-    except ValueError:                  # a disturbance outside the range of a singular Q
-        return np.nan
-
-
-#: The :class:`~ehf.core.recursion.RunResult` field of each estimate a promise can be about.
-ESTIMATES = {"predicted": "x_prior", "filtered": "x"}
-
-
-def energy_ratio(result, a, disturbance, denominator=None, filter="ekf", S_bar=None):
-    """Eq. 6's energy ratio J of a run (NaN where it cannot be had): the error energy of
-    the estimate the filter's promise is about (:attr:`ehf.filters.registry.Filter.guaranteed`; the
-    predicted one but for an a-posteriori filter) over the disturbance energy.
-
-    ``denominator``: :func:`energy_denominator` of the record, when several filters share
-    it; ``S_bar``: the error weight (default the options' of ``disturbance``).
-    """
-    estimate = getattr(result, ESTIMATES[registry.get(filter).guaranteed])
-    if disturbance is None or len(estimate) < len(a.t):
-        return float("nan")
-    if denominator is None:
-        denominator = energy_denominator(disturbance)
-    if np.isnan(denominator):
-        return float("nan")
-    try:
-        return eq6.ratio(eq6.error_energy(
-            estimate - a.truth, disturbance[2][0] if S_bar is None else S_bar), denominator)
-    except ValueError:                  # non-finite errors: a run that went off scale
-        return float("nan")
-
-
-def nominal_gamma(filter, options):
-    """The gamma ``filter`` runs with when nothing bounds it: ``options.gamma``, 0 for the EKF."""
-    return options.gamma if registry.is_hinf(filter) else 0.0
-
-
-def stop_message(filter, t, failure):
-    """One line on a filter that stopped: which, where (step and time) and why."""
-    return f"{filter} stopped at step {failure.step} (t = {t[failure.step]:.10g} s): {failure}"
-
-
 def compare(record, filters=registry.PAPER, options=Options(), engine=ENGINE, progress=None,
             workers=None):
     """Run several filters on one record; return estimates, metrics and the raw results.
@@ -321,48 +227,88 @@ def compare(record, filters=registry.PAPER, options=Options(), engine=ENGINE, pr
     a = arrays(record)
     engine = resolve_engine(engine)
     options = resolve_gamma(a, filters, options, engine)
-
-    def one(name):
-        report = (lambda k, n: progress(name, k, n)) if progress else None
-        try:
-            return run_arrays(a, name, options, engine=engine, progress=report), None
-        except FilterError as exc:
-            return exc.partial, exc
-
     with ThreadPoolExecutor(workers_for(len(filters), engine, workers)) as pool:
-        runs = list(pool.map(one, filters))
+        runs = [pool.submit(run_arrays, a, name, options, engine, _reporter(progress, name))
+                for name in filters]
     disturbance = energy(a, options, engine)
     denominator = energy_denominator(disturbance)          # shared by every filter
     results, frames, rows = {}, [], []
-    for name, (res, failure) in zip(filters, runs):
+    for name, run in zip(filters, runs):
+        failure = run.exception()
+        if failure is not None and not isinstance(failure, FilterError):
+            raise failure
+        res = run.result() if failure is None else failure.partial
         results[name] = res
-        k = len(res.x)
-        frames.append(to_frame(t[:k], name, res))
+        frames.append(to_frame(t[:len(res.x)], name, res))
         if a.truth is not None:
-            m = metrics.error_metrics(t, res.x, res.P_diag, a.truth) if failure is None else \
-                metrics.error_metrics(t, np.full_like(a.truth, np.nan), np.ones_like(a.truth),
-                                      a.truth)
+            m = metrics.score_table(scoring.state_scores(a, None if failure else res))
         else:
             inn = res.innovation if failure is None else np.full((len(t), len(MEASUREMENTS)),
                                                                   np.nan)
             m = metrics.innovation_metrics(t, inn)
         m.insert(0, "filter", name)
-        m["feasible_share"] = float(np.mean(res.feasible)) if k else np.nan
-        m["nominal_share"] = metrics.nominal_share(res.gamma_used, nominal_gamma(name, options))
         m["t_from"], m["t_to"] = t[w][0], t[-1]
-        m["status"] = "ok" if failure is None else failure.cause
-        m["stopped_step"] = -1 if failure is None else failure.step
-        m["stopped_t"] = np.nan if failure is None else t[failure.step]
-        m["message"] = "" if failure is None else stop_message(name, t, failure)
-        m["rejected"] = int(res.rejected.sum())
-        m["energy_ratio"] = energy_ratio(res, a, disturbance, denominator, name)
-        g = nominal_gamma(name, options)
-        m["gamma"] = g
-        m["energy_bound"] = 1.0 / g if g > 0 else np.inf
+        for key, value in scoring.run_summary(a, name, res, failure, options, disturbance,
+                                              denominator).items():
+            m[key] = value
         m["gaps"] = len(a.time.gaps)
         m["longest_gap"] = a.time.longest_gap
         rows.append(m)
     return pd.concat(frames, ignore_index=True), pd.concat(rows, ignore_index=True), results
+
+
+def _reporter(progress, name):
+    """``progress(name, k, N)`` as the ``progress(k, N)`` of one filter's run, or None."""
+    return None if progress is None else (lambda k, n: progress(name, k, n))
+
+
+def score_record(a, filters, options, engine, catch=False):
+    """Run every filter on one simulated record's arrays and score it against the truth:
+    the rows of the Monte Carlo studies (:mod:`ehf.studies.montecarlo`) and the campaigns
+    (:mod:`ehf.studies.campaign`), scored as :func:`compare` scores (:mod:`ehf.runs.scoring`).
+
+    Parameters
+    ----------
+    a : Arrays
+        A record with truth.
+    filters : sequence of str
+    options : Options
+        With a numeric gamma.
+    engine : {"numba", "numpy"}
+    catch : bool
+        Record any other exception of a filter as ``status="failed"`` with its text
+        (a campaign must not lose the run) instead of raising it.
+
+    Returns
+    -------
+    list of dict
+        One per filter and state (:func:`ehf.runs.scoring.mc_rows`): :data:`MC_COLUMNS`,
+        ``status`` (``"ok"``, ``"diverged"``: a :class:`~ehf.core.recursion.FilterError`
+        stopped it, or ``"failed"``), ``error`` and ``kernel_s``. Scores are NaN where the
+        filter did not finish.
+    """
+    disturbance = energy(a, options, engine)
+    denominator = energy_denominator(disturbance)          # shared by every filter
+    unscored = scoring.state_scores(a, None)
+    rows = []
+    for name in filters:
+        start = time.perf_counter()
+        try:
+            res = run_arrays(a, name, options, engine=engine)
+        except FilterError as exc:
+            rows += scoring.mc_rows(name, unscored, None, "diverged",
+                                    stop_message(name, a.t, exc), time.perf_counter() - start)
+            continue
+        except Exception as exc:        # noqa: BLE001 - recorded with its text, never dropped
+            if not catch:
+                raise
+            rows += scoring.mc_rows(name, unscored, None, "failed", f"{type(exc).__name__}: {exc}",
+                                    time.perf_counter() - start)
+            continue
+        kernel = time.perf_counter() - start
+        summary = scoring.run_summary(a, name, res, None, options, disturbance, denominator)
+        rows += scoring.mc_rows(name, scoring.state_scores(a, res), summary, "ok", "", kernel)
+    return rows
 
 
 def resolve_gamma(a, filters, options, engine=ENGINE):

@@ -29,7 +29,7 @@ from ehf.core import kernel, recursion
 from ehf.filters import fast
 from ehf.models.cbers2 import tuning
 from ehf.models.cbers2 import N_X, N_Y, STATE, Cbers2Model
-from ehf.runs.metrics import converged_window
+from ehf.runs.metrics import converged_window, from_sums
 from ehf.runs.pipeline import Arrays
 from ehf.core.recursion import CAUSES, OK, Parameters, State
 
@@ -265,17 +265,14 @@ def run_batch(model, records, configurations, jobs=None, window=None, workers=1)
 
 def _summary(jobs, steps, scored, sums):
     """The loop's sums as one row per job: shares over the ``steps`` of each job's record,
-    means over its ``scored`` steps, as :func:`ehf.runs.metrics.error_metrics` takes them."""
+    means over its ``scored`` steps (:func:`ehf.runs.metrics.from_sums`, as every run is scored)."""
     out = sums._asdict()
     ok = out["status"] == OK
 
     def unless_stopped(v):
         return np.where(ok, v, np.nan)
 
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mse = out["sq_err"] / scored[:, None]
-        mean_P = out["sum_P"] / scored[:, None]
-        scores = {"rmse": np.sqrt(mse), "mse_over_P": mse / mean_P, "mean_P": mean_P}
+    scores = from_sums(out["sq_err"], out["sum_P"], scored[:, None])
     frame = {"record": jobs[:, 0], "configuration": jobs[:, 1],
              "status": [CAUSES[int(s)] for s in out["status"]], "step": out["fail_step"],
              "feasible_share": unless_stopped(out["n_feas"] / steps),

@@ -46,9 +46,9 @@ from distributed.diagnostics.plugin import WorkerPlugin
 from ehf.filters import registry
 from ehf.models.cbers2 import simulate as sim
 from ehf.models.cbers2 import STATE
-from ehf.runs.scoring import MC_COLUMNS, score_record
-from ehf.runs.options import ENGINE, Options
-from ehf.runs.pipeline import arrays, resolve_engine
+from ehf.runs.options import ENGINE, Options, resolve_engine
+from ehf.runs.pipeline import arrays, score_record
+from ehf.runs.scoring import MC_COLUMNS
 from ehf.studies.store import KEY, Store
 
 #: Tasks in flight per worker: enough to keep every worker busy while results are written.

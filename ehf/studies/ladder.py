@@ -41,9 +41,9 @@ import pandas as pd
 
 from ehf.filters import registry
 from ehf.models.cbers2 import simulate as sim, tuning
-from ehf.runs import metrics, pipeline
+from ehf.runs import metrics, pipeline, scoring
 from ehf.models.cbers2 import OMEGA0, STATE
-from ehf.runs.options import ENGINE, Options
+from ehf.runs.options import ENGINE, Options, resolve_engine
 from ehf.studies.stats import paired_bootstrap
 from ehf.core.recursion import FilterError
 
@@ -129,7 +129,7 @@ def _options(variant, options):
 
 
 def score(a, result, filter, disturbance, denominator, s_bars=S_BARS):
-    """Scores of one run against truth over the converged window.
+    """Scores of one run against truth, as every run is scored (:mod:`ehf.runs.scoring`).
 
     Parameters
     ----------
@@ -138,26 +138,26 @@ def score(a, result, filter, disturbance, denominator, s_bars=S_BARS):
     filter : str
         The filter that made it.
     disturbance, denominator
-        :func:`ehf.runs.pipeline.energy` and :func:`ehf.runs.pipeline.energy_denominator` of the
-        record.
+        :func:`ehf.runs.scoring.energy` and :func:`ehf.runs.scoring.energy_denominator` of
+        the record.
 
     Returns
     -------
     per_state : dict
-        ``state -> (rmse, max_error)``.
+        ``state -> (rmse, max_error)`` over the converged window
+        (:func:`ehf.runs.metrics.error_scores`).
     nees : dict
         ``block -> ndarray`` of the window's steps (:func:`ehf.runs.metrics.nees_blocks`).
     J : dict
-        ``S_bar name -> energy ratio`` over the whole record, each weighted by that S_bar:
-        :func:`ehf.runs.pipeline.energy_ratio`'s J, its denominator computed once per record.
+        ``S_bar name -> energy ratio`` over the whole record, each weighted by that S_bar
+        (:func:`ehf.runs.scoring.energy_ratio`), its denominator computed once per record.
     """
-    w = metrics.converged_window(a.t)
-    err = result.x[w] - a.truth[w]
-    per_state = {s: (float(np.sqrt(np.mean(err[:, j] ** 2))), float(np.max(np.abs(err[:, j]))))
-                 for j, s in enumerate(STATE)}
+    scores = scoring.state_scores(a, result)
+    per_state = {s: (float(r), float(m))
+                 for s, r, m in zip(STATE, scores["rmse"], scores["max_error"])}
     nees = metrics.nees_blocks(a.t, result.x, result.P_diag, a.truth)
-    J = {S: pipeline.energy_ratio(result, a, disturbance, denominator, filter,
-                                  tuning.s_bar_matrix(S)) for S in s_bars}
+    J = {S: scoring.energy_ratio(result, a, disturbance, denominator, filter,
+                                 tuning.s_bar_matrix(S)) for S in s_bars}
     return per_state, nees, J
 
 
@@ -170,7 +170,9 @@ class Ladder:
     errors : pandas.DataFrame
         One row per scenario, variant, run and state: ``rmse``, ``max_error``.
     runs : pandas.DataFrame
-        One row per scenario, variant and run: ``filter, S_bar, gamma, bound`` (1/gamma),
+        One row per scenario, variant and run: ``filter, S_bar, gamma, bound`` (1/gamma,
+        the yardstick of the figures), ``bound_applies`` (whether the promise J < 1/gamma
+        covers the run at all: :func:`ehf.runs.scoring.bound_applies`),
         ``J_identity``, ``J_attitude``, ``nominal_share``, ``seconds``, ``steps``,
         ``diverged``.
     nees : dict
@@ -210,7 +212,7 @@ def run_scenario(name, scenario, options=Options(), n_runs=30, base_seed=BASE_SE
     """
     if n_runs < 1:
         raise ValueError(f"n_runs must be >= 1, got {n_runs}")
-    engine = pipeline.resolve_engine(engine)
+    engine = resolve_engine(engine)
     seeds = [base_seed + i for i in range(n_runs)]
     first = sim.simulate(scenario, seed=seeds[0])
     rungs = variants(first, options, engine=engine, filters=filters) if rungs is None else rungs
@@ -218,8 +220,8 @@ def run_scenario(name, scenario, options=Options(), n_runs=30, base_seed=BASE_SE
     def one(task):
         i, seed = task
         a = pipeline.arrays(sim.simulate(scenario, seed=seed))
-        disturbance = pipeline.energy(a, options, engine)
-        denominator = pipeline.energy_denominator(disturbance)
+        disturbance = scoring.energy(a, options, engine)
+        denominator = scoring.energy_denominator(disturbance)
         err_rows, run_rows, nees = [], [], {}
         for v in rungs:
             if v.filter == "ukf" and ukf_runs is not None and i >= ukf_runs:
@@ -236,15 +238,17 @@ def run_scenario(name, scenario, options=Options(), n_runs=30, base_seed=BASE_SE
             if failed:
                 err_rows += [dict(base, state=s, rmse=np.nan, max_error=np.nan) for s in STATE]
                 J = {S: np.nan for S in S_BARS}
-                share = np.nan
+                share, applies = np.nan, False
             else:
                 per_state, blocks, J = score(a, res, v.filter, disturbance, denominator)
                 err_rows += [dict(base, state=s, rmse=r, max_error=m)
                              for s, (r, m) in per_state.items()]
                 nees.update({(v.name, b): arr for b, arr in blocks.items()})
-                share = metrics.nominal_share(res.gamma_used, v.gamma)
+                share = metrics.nominal_share(res.gamma_used, opts.nominal_gamma(v.filter))
+                applies = scoring.bound_applies(v.filter, opts, res, a)
             run_rows.append(dict(base, filter=v.filter, S_bar=v.S_bar, gamma=v.gamma,
                                  bound=1.0 / v.gamma if v.gamma > 0 else np.inf,
+                                 bound_applies=applies,
                                  J_identity=J["identity"], J_attitude=J["attitude"],
                                  nominal_share=share, seconds=seconds, steps=len(a.t),
                                  diverged=failed))
@@ -332,7 +336,9 @@ def nees_table(ladder, level=0.95):
 
 def energy_table(ladder):
     """Per scenario and variant: the median and largest J (each with the variant's own S_bar;
-    the Kalman filters with both), the bound 1/gamma and the share of runs below it."""
+    the Kalman filters with both), 1/gamma, the share of runs below it and the share of
+    runs the promise J < 1/gamma covers at all (``bound_applies``: none on CBERS-2, whose
+    model is nonlinear; :func:`ehf.runs.scoring.bound_applies`)."""
     rows = []
     for (scen, var), g in ladder.runs.groupby(["scenario", "variant"], sort=False):
         S_list = [g["S_bar"].iloc[0]] if registry.is_hinf(g["filter"].iloc[0]) else list(S_BARS)
@@ -343,7 +349,8 @@ def energy_table(ladder):
                              max_J=float(J.max()), bound=bound,
                              share_below=float(np.mean(J < bound)) if np.isfinite(bound)
                              else np.nan,
-                             nominal_share=float(g["nominal_share"].median())))
+                             nominal_share=float(g["nominal_share"].median()),
+                             bound_applies=float(g["bound_applies"].mean())))
     return pd.DataFrame(rows)
 
 
@@ -366,7 +373,7 @@ def q_sweep(name, scales, n_runs=30, base_seed=BASE_SEED, engine=ENGINE, workers
     more than an EKF with another Q?
     """
     scenario, options = scenarios([name])[name]
-    engine = pipeline.resolve_engine(engine)
+    engine = resolve_engine(engine)
     Q = options.matrices(scenario.dt)[1]
     rungs = [Variant(f"ekf Q x{s:g}", "ekf") for s in scales]
 
@@ -588,9 +595,12 @@ def energy_verdict(ladder):
     weights, same records) is any larger."""
     t = energy_table(ladder)
     h = t[np.isfinite(t["bound"])]
+    hinf = ladder.runs[np.isfinite(ladder.runs["bound"])]
     lines = [f"every H-infinity run: J < 1/gamma in {int((h['share_below'] == 1).sum())} of "
              f"{len(h)} scenario x variant cells; largest J x gamma = "
-             f"{float((h['max_J'] / h['bound']).max()):.2g}"]
+             f"{float((h['max_J'] / h['bound']).max()):.2g}",
+             f"runs the promise J < 1/gamma covers (linear model, gamma at every step, the "
+             f"condition held): {int(hinf['bound_applies'].sum())} of {len(hinf)}"]
     r = ladder.runs
     shares = []
     for (scen, var), g in r[np.isfinite(r["bound"])].groupby(["scenario", "variant"]):

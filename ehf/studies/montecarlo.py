@@ -19,8 +19,9 @@ from ehf.models.cbers2 import simulate as sim
 from ehf.models.cbers2 import STATE
 from ehf.runs.metrics import error_metrics
 from ehf.runs.options import ENGINE, Options
-from ehf.runs.pipeline import arrays, resolve_engine, run_arrays, workers_for
-from ehf.runs.scoring import MC_COLUMNS, score_record
+from ehf.runs.options import resolve_engine
+from ehf.runs.pipeline import arrays, run_arrays, score_record, workers_for
+from ehf.runs.scoring import MC_COLUMNS
 from ehf.studies.stats import paired_bootstrap
 from ehf.core.recursion import FilterError
 
@@ -62,8 +63,8 @@ def monte_carlo(n_runs=40, scenario=sim.DEFAULT, filters=registry.PAPER, options
         One row per run, filter and state: ``run, seed, filter, state, rmse,
         mse_over_P, mean_P, feasible_share, nominal_share, energy_ratio, diverged``
         (``nominal_share``: share of steps that ran the nominal gamma; ``energy_ratio``:
-        Eq. 6's J of the run, :func:`ehf.runs.pipeline.energy_ratio`). RMSE and ``mse_over_P`` are over the
-        second half of each record (:func:`ehf.runs.pipeline.error_metrics`); a run that
+        Eq. 6's J of the run, :func:`ehf.runs.scoring.energy_ratio`). RMSE and ``mse_over_P`` are over the
+        second half of each record (:func:`ehf.runs.metrics.error_scores`); a run that
         stopped with a :class:`~ehf.filters.FilterError` has ``diverged = True`` and NaN
         metrics, so it is counted, never silently dropped.
     """

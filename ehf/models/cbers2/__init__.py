@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -98,8 +99,11 @@ class Cbers2Model:
         Eq. 17 with the first-order sun vector (default) or as printed.
     omega0 : float
         Orbital rate, rad/s.
+    linear : bool
+        False: no H-infinity theorem covers a run on it (:func:`ehf.runs.scoring.bound_applies`).
     """
 
+    linear: ClassVar[bool] = False
     kinematics: str = KINEMATICS[0]
     dss: str = DSS_FORMS[0]
     omega0: float = OMEGA0
