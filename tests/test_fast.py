@@ -129,10 +129,10 @@ def test_fast_reports_progress_and_returns_the_final_state(default):
 
 
 def test_without_numba_auto_falls_back_with_a_warning(default, monkeypatch):
-    from ehf.runs import pipeline
+    from ehf.runs import options
     short = arrays(simulate(duration=60.0))
     expected = run_arrays(short, "ekf", engine="numpy")
-    monkeypatch.setattr(pipeline.importlib.util, "find_spec", lambda name: None)
+    monkeypatch.setattr(options.importlib.util, "find_spec", lambda name: None)
     with pytest.warns(RuntimeWarning, match="numba is not installed"):
         got = run_arrays(short, "ekf", engine="auto")
     np.testing.assert_array_equal(got.x, expected.x)

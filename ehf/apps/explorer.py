@@ -161,7 +161,7 @@ class Explorer:
                            w.HBox([self.record, self.filters, self.weighting]), self.view])
         self.widget = w.VBox([controls, self.image, self.readout, self.timing])
         for control in (self.gamma, self.eta, self.xi, self.record, self.filters, self.weighting):
-            control.observe(self._on_change, names="value")
+            control.observe(self.update, names="value")
         self.view.observe(self._on_view, names="value")
         self.update()
 
@@ -371,9 +371,6 @@ class Explorer:
                                           bbox_to_anchor=(0.5, 0.995))
 
     # ------------------------------------------------------------------ runs
-    def _on_change(self, change):
-        self.update()
-
     def _on_view(self, change):
         """A new view needs no new run: redraw the last results."""
         self._draw(self.records[self.record.value], FILTER_CHOICES[self.filters.value])
@@ -383,8 +380,9 @@ class Explorer:
         return Options(gamma=self.gamma.value, eta=self.eta.value, xi=self.xi.value,
                        S_bar=self.weighting.value)
 
-    def update(self):
-        """Re-run the chosen filters with the controls' values and redraw."""
+    def update(self, change=None):
+        """Re-run the chosen filters with the controls' values and redraw (``change``: the
+        control's event, unused; the controls call this directly)."""
         start = time.perf_counter()
         record = self.records[self.record.value]
         filters = FILTER_CHOICES[self.filters.value]

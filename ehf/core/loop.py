@@ -7,7 +7,7 @@ bridged, :func:`ehf.core.recursion.step_plan`), and a run that stops raises a
 :class:`~ehf.core.recursion.FilterError` carrying what it recorded before the failing step.
 :func:`drive` is that loop for the engines driven from Python (the reference EKF / EHF /
 SOEHF of :mod:`ehf.filters`, and the UKF and MEKF on the numpy engine); the compiled
-engines run their loop in chunks of :data:`CHUNK` steps with :func:`in_chunks` and attach
+engines run their loop in chunks of :data:`CHUNK` steps from :func:`chunks` and attach
 the partial result with :func:`raise_with_partial`.
 
 Nothing here imports numba.
@@ -59,14 +59,15 @@ def drive(N, substeps, out, first, rest, progress=None):
         progress(N, N)
 
 
-def in_chunks(N, run_chunk, progress=None):
-    """``run_chunk(sl)`` on consecutive slices of at most :data:`CHUNK` of ``N`` steps, with
-    ``progress(k, N)`` before each and at the end: how the compiled loops of
-    :mod:`ehf.filters.fast`, :mod:`ehf.filters.ukf` and :mod:`ehf.filters.mekf` are driven."""
+def chunks(N, progress=None):
+    """Consecutive slices of at most :data:`CHUNK` of ``N`` steps, with ``progress(k, N)``
+    before each and at the end: how the compiled loops of :mod:`ehf.filters.fast`,
+    :mod:`ehf.filters.ukf` and :mod:`ehf.filters.mekf` are driven (a generator, so that the
+    compiled loop is called straight from the engine's ``run``)."""
     for start in range(0, N, CHUNK):
         if progress is not None:
             progress(start, N)
-        run_chunk(slice(start, min(N, start + CHUNK)))
+        yield slice(start, min(N, start + CHUNK))
     if progress is not None:
         progress(N, N)
 

@@ -394,7 +394,7 @@ def run(model, parameters, state, Y, U, S, DT, q_scale=None, substeps=None, gap_
     p = parameters
     variant, W = variant_code(model), weights(p, Q_gap)
 
-    def chunk(sl):
+    for sl in loop.chunks(N, progress):
         _record_loop(variant, Inputs(Y[sl], U[sl], S[sl], DT[sl], QS[sl], NSUB[sl], GQ[sl]), W,
                      p.config, x, P, Pbar, lam, state.k + sl.start,
                      Outputs(*(getattr(out, f)[sl] for f in Outputs._fields)), info)
@@ -402,8 +402,6 @@ def run(model, parameters, state, Y, U, S, DT, q_scale=None, substeps=None, gap_
             k = int(info[1])
             loop.raise_with_partial(lambda: recursion.raise_failure(
                 int(info[0]), k, int(info[2]), info[3], p.gamma, info[4]), out, k - state.k)
-
-    loop.in_chunks(N, chunk, progress)
     return out, recursion.State(x=x, P=P, Pbar=Pbar, lam=lam, k=state.k + N)
 
 

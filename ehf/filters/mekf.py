@@ -417,7 +417,7 @@ def run(parameters, state, ys, us, dts, ss, omega0=OMEGA0, q_scale=None, substep
         W = fast.weights(parameters, Q_gap)
         Y, U, DT, S = (np.ascontiguousarray(a) for a in (ys, us, dts, ss))
 
-        def chunk(sl):
+        for sl in record_loop.chunks(N, progress):
             compiled(fast.Inputs(Y[sl], U[sl], S[sl], DT[sl], q_scale[sl], substeps[sl],
                                  gap_q[sl]), W, float(parameters.gate), float(omega0), q, b, P,
                      fast.Outputs(*(getattr(out, f)[sl] for f in fast.Outputs._fields)), info)
@@ -425,8 +425,6 @@ def run(parameters, state, ys, us, dts, ss, omega0=OMEGA0, q_scale=None, substep
                 k = state.k + sl.start + int(info[1])
                 record_loop.raise_with_partial(lambda: _raise(int(info[0]), k), out,
                                                k - state.k)
-
-        record_loop.in_chunks(N, chunk, progress)
         return out, MekfState(q=q, b=b, P=P, k=state.k + N)
     elif engine != "numpy":
         raise ValueError(f"engine must be 'numpy' or 'numba', got {engine!r}")

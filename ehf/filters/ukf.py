@@ -607,7 +607,7 @@ def _run_compiled(model, parameters, weights, state, ys, f_args, h_args, plan, o
     variant, W = fast.variant_code(model), fast.weights(parameters, Q_gap)
     sigma = (weights.Wm, weights.Wc, weights.c)
 
-    def chunk(sl):
+    for sl in record_loop.chunks(N, progress):
         loop(variant, fast.Inputs(ys[sl], U[sl], S[sl], DT[sl], q_scale[sl], substeps[sl],
                                   gap_q[sl]), W, float(parameters.gate), sigma, x, P,
              fast.Outputs(*(getattr(out, f)[sl] for f in fast.Outputs._fields)), info)
@@ -615,8 +615,6 @@ def _run_compiled(model, parameters, weights, state, ys, f_args, h_args, plan, o
             k = state.k + sl.start + int(info[1])
             record_loop.raise_with_partial(lambda: _raise(int(info[0]), int(info[2]), k), out,
                                            k - state.k)
-
-    record_loop.in_chunks(N, chunk, progress)
     return out, State(x=x, P=P, Pbar=state.Pbar, lam=state.lam, k=state.k + N)
 
 

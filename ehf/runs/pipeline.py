@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
+from functools import partial
 from dataclasses import dataclass
 
 import numpy as np
@@ -102,6 +103,38 @@ def workers_for(tasks, engine, workers=None):
     return max(1, min(tasks, workers or os.cpu_count() or 1))
 
 
+def runner(a, filter="soehf", options=Options(), engine=ENGINE):
+    """The call that runs one filter on the arrays of a record (:func:`arrays`).
+
+    Returns its engine's ``run`` with every argument but ``progress`` bound (a
+    :func:`functools.partial`, which adds no call of its own): calling it, with
+    ``progress=`` optionally, returns ``(RunResult, final state)``. The filter's family
+    (:mod:`ehf.filters.registry`) decides the recursion: the extended ladder, the UKF
+    (:mod:`ehf.filters.ukf`) or the MEKF (:mod:`ehf.filters.mekf`, which reports its
+    quaternion estimate as the same 3-2-1 angles), each compiled or not. Arguments as
+    :func:`run_arrays`.
+    """
+    parameters = options.parameters(filter, dt=a.dt_nominal)
+    state = options.initial_state()
+    model = options.model()
+    plan = (a.q_scale, a.substeps, a.gap_q, tuning.gap_rate_weight())
+    family = registry.get(filter).family
+    engine = resolve_engine(engine)
+    if family == "multiplicative":
+        from ehf.filters import mekf
+        return partial(mekf.run, parameters, state, a.y, a.u, a.dt, a.s, model.omega0, *plan,
+                       engine=engine)
+    if engine == "numba" and family == "extended":
+        from ehf.filters import fast
+        return partial(fast.run, model, parameters, state, a.y, a.u, a.s, a.dt, *plan)
+    run = reference.run
+    if family == "unscented":
+        from ehf.filters import ukf
+        run = partial(ukf.run, engine=engine)
+    return partial(run, model, parameters, state, a.y, list(zip(a.u, a.dt)),
+                   [(s,) for s in a.s], *plan)
+
+
 def run_arrays(a, filter="soehf", options=Options(), engine=ENGINE, progress=None):
     """Run one filter on the arrays of a record (:func:`arrays`).
 
@@ -112,12 +145,9 @@ def run_arrays(a, filter="soehf", options=Options(), engine=ENGINE, progress=Non
         A name of :data:`ehf.filters.registry.NAMES`.
     options : Options
     engine : {"auto", "numba", "numpy"}
-        ``"numba"``: the compiled loop of :mod:`ehf.filters.fast`; ``"numpy"``: the reference
-        driver of :mod:`ehf.filters` (same equations, ~20x slower); ``"auto"``: numba when
-        it is installed, else numpy with a warning. The filter's family
-        (:mod:`ehf.filters.registry`) decides the recursion: the extended ladder, the UKF
-        (:mod:`ehf.filters.ukf`) or the MEKF (:mod:`ehf.filters.mekf`, which reports its quaternion
-        estimate as the same 3-2-1 angles), each compiled or not.
+        ``"numba"``: the compiled loops (:mod:`ehf.filters.fast`, or the UKF's and MEKF's);
+        ``"numpy"``: the reference driver of :mod:`ehf.filters` (same equations, ~20x
+        slower); ``"auto"``: numba when it is installed, else numpy with a warning.
     progress : callable, optional
         ``progress(k, N)``.
 
@@ -125,31 +155,7 @@ def run_arrays(a, filter="soehf", options=Options(), engine=ENGINE, progress=Non
     -------
     ehf.core.recursion.RunResult
     """
-    parameters = options.parameters(filter, dt=a.dt_nominal)
-    state = options.initial_state()
-    model = options.model()
-    gap_q = a.gap_q
-    Q_gap = tuning.gap_rate_weight()
-    family = registry.get(filter).family
-    if family == "unscented":
-        from ehf.filters import ukf
-        result, _ = ukf.run(model, parameters, state, a.y, list(zip(a.u, a.dt)),
-                            [(s,) for s in a.s], a.q_scale, a.substeps, gap_q, Q_gap,
-                            progress=progress, engine=resolve_engine(engine))
-    elif family == "multiplicative":
-        from ehf.filters import mekf
-        result, _ = mekf.run(parameters, state, a.y, a.u, a.dt, a.s, model.omega0, a.q_scale,
-                             a.substeps, gap_q, Q_gap, progress=progress,
-                             engine=resolve_engine(engine))
-    elif resolve_engine(engine) == "numba":
-        from ehf.filters import fast
-        result, _ = fast.run(model, parameters, state, a.y, a.u, a.s, a.dt, a.q_scale,
-                             a.substeps, gap_q, Q_gap, progress=progress)
-    else:
-        result, _ = reference.run(model, parameters, state, a.y, list(zip(a.u, a.dt)),
-                                  [(s,) for s in a.s], a.q_scale, a.substeps, gap_q, Q_gap,
-                                  progress=progress)
-    return result
+    return runner(a, filter, options, engine)(progress=progress)[0]
 
 
 def to_frame(t, filter, result):
@@ -228,7 +234,7 @@ def compare(record, filters=registry.PAPER, options=Options(), engine=ENGINE, pr
     engine = resolve_engine(engine)
     options = resolve_gamma(a, filters, options, engine)
     with ThreadPoolExecutor(workers_for(len(filters), engine, workers)) as pool:
-        runs = [pool.submit(run_arrays, a, name, options, engine, _reporter(progress, name))
+        runs = [pool.submit(runner(a, name, options, engine), progress=_reporter(progress, name))
                 for name in filters]
     disturbance = energy(a, options, engine)
     denominator = energy_denominator(disturbance)          # shared by every filter
@@ -237,7 +243,7 @@ def compare(record, filters=registry.PAPER, options=Options(), engine=ENGINE, pr
         failure = run.exception()
         if failure is not None and not isinstance(failure, FilterError):
             raise failure
-        res = run.result() if failure is None else failure.partial
+        res = run.result()[0] if failure is None else failure.partial
         results[name] = res
         frames.append(to_frame(t[:len(res.x)], name, res))
         if a.truth is not None:
