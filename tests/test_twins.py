@@ -112,7 +112,13 @@ def kn():
         q = k.select_rows(ws, y, at, R, P, Pbar, second, gate)
         return ws.rows[:q].copy(), ws.y_res[:q].copy(), ws.rejected.copy()
 
-    return dict(factor=factor, tril_inverse=tril_inverse,
+    @numba.njit
+    def substep_Q(QS_j, Q, i, GQ_j, Q_gap):
+        out = np.zeros_like(Q)
+        k.substep_Q(out, QS_j, Q, i, GQ_j, Q_gap)
+        return out
+
+    return dict(substep_Q=substep_Q, factor=factor, tril_inverse=tril_inverse,
                 spd_inverse_from_factor=spd_inverse_from_factor, trace_term=trace_term,
                 information=information, eq15_check=eq15_check, covariance_form=covariance_form,
                 predicted_state=predicted_state, predicted_matrix=predicted_matrix,
@@ -203,8 +209,12 @@ def test_equation_twins(kn, n, m):
             x_post, x_next = kn["predicted_state"](x, fx, F, fH, Pbar, K_ref, y_res, second)
             close(rc.predicted_state(fx, F, K_ref, y_res, fH, Pbar, second), x_next, 1e-12)
             close(x + K_ref @ y_res, x_post, 1e-12)
-        # Eq. 12
+        # Eq. 12, and the process weight of sub-step i across a bridged gap
         close(rc.predicted_matrix(F, PM_ref, Q), kn["predicted_matrix"](F, PM_ref, Q), 1e-12)
+        Q_gap = spd(rng, n, -8, -6)
+        for i in (0, 3):
+            close(1.7 * Q + rc.gap_weight(i, 0.25, Q_gap), kn["substep_Q"](1.7, Q, i, 0.25, Q_gap),
+                  1e-15)
         # Eq. 13, G = M and G = I (M formed here, as recursion.step forms it)
         g, S_bar = 0.1, np.eye(n)
         M = np.eye(n) - g * S_bar @ P + HtRinv_ref @ H @ P

@@ -523,6 +523,16 @@ def matrix_vector(M, v, out):
 
 
 @jitable
+def substep_Q(Qj, QS_j, Q, i, GQ_j, Q_gap):
+    """Twin of the sub-step weight ``QS_j Q + recursion.gap_weight(i, GQ_j, Q_gap)``, into
+    ``Qj`` (:func:`ehf.core.recursion.gap_weight`, :func:`ehf.core.recursion.step_plan`)."""
+    n = Q.shape[0]
+    for a in range(n):
+        for b in range(n):
+            Qj[a, b] = QS_j * Q[a, b] + (2 * i + 1) * GQ_j * Q_gap[a, b]
+
+
+@jitable
 def multiplier(ws, F, lam, g, S_bar, G_is_M, xi, q):
     """Eq. 13: ``lam_k+1 = (F F^T + xi I)^-1 F (G_k lam_k - H_k^T R^-1 y~_k)``, with
     ``G_k = M_k = I - g S_bar P + H^T R^-1 H P`` or I; False where ``F F^T + xi I`` has no

@@ -551,12 +551,19 @@ def step(x, P, Pbar, lam, y, at, Q, R, S_bar, cfg):
                 min_eig, gamma_max, g, feasible, rejected)
 
 
+def gap_weight(i, gap_q, Q_gap):
+    """Sub-step i's share of a bridged gap's process weight, ``(2i + 1) gap_q Q_gap``
+    (:func:`step_plan`): sub-step i of a step uses ``q_scale Q + gap_weight(i, ...)``.
+    Compiled twin: :func:`ehf.core.kernel.substep_Q`."""
+    return (2 * i + 1) * gap_q * Q_gap
+
+
 #: The functions of this module that compiled code may call (ehf.filters.fast registers them for the
 #: compiled UKF and MEKF; the compiled EKF, EHF and SOEHF run ehf.core.kernel).
 KERNELS = (cholesky, tril_inverse, spd_inverse_from_factor, trace_terms, available_rows,
            residual, gate_rejects, gated, innovation_gate, information, eq15_check,
            eq15_policy, prior_allows, gain, predicted_state, predicted_matrix, multiplier,
-           quadratic_error)
+           quadratic_error, gap_weight)
 
 
 # ----------------------------------------------------------------------------- validation

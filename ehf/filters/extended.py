@@ -119,12 +119,12 @@ def run(model, parameters, state, ys, f_args=None, h_args=None, q_scale=None, su
         (now[0], out.x[k], P_post, out.innovation[k], out.eq15_min_eig[k], out.gamma_max[k],
          out.gamma_used[k], out.feasible[k], out.rejected[k]) = step(
             model, parameters, now[0], ys[k], f_args[k], h_args[k], q_scale[k],
-            gap_q[k] * Q_gap)
+            recursion.gap_weight(0, gap_q[k], Q_gap))
         out.P_diag[k] = np.diag(P_post)
 
     def rest(k, i):
         now[0] = step(model, parameters, now[0], nothing, f_args[k], h_args[k], q_scale[k],
-                      (2 * i + 1) * gap_q[k] * Q_gap)[0]
+                      recursion.gap_weight(i, gap_q[k], Q_gap))[0]
 
     loop.drive(N, substeps, out, first, rest, progress)
     return out, now[0]

@@ -254,16 +254,6 @@ Outputs = namedtuple("Outputs", [f.name for f in dataclasses.fields(RunResult)])
 
 
 @functools.partial(_jit, nrt=False)
-def substep_Q(Qj, QS_j, Q, i, GQ_j, Q_gap):
-    """``Qj = QS_j Q + (2i + 1) GQ_j Q_gap``: sub-step i's process weight
-    (:func:`ehf.core.recursion.step_plan`)."""
-    n = Q.shape[0]
-    for a in range(n):
-        for b in range(n):
-            Qj[a, b] = QS_j * Q[a, b] + (2 * i + 1) * GQ_j * Q_gap[a, b]
-
-
-@functools.partial(_jit, nrt=False)
 def advance(ws, x, P, Pbar, lam):
     """Take the next state from the step's buffers ``ws`` (loops: cheaper than slices)."""
     n = x.shape[0]
@@ -288,7 +278,7 @@ def _record_loop(variant, inp, W, CFG, x, P, Pbar, lam, k0, out, info):
     """One chunk of a record: the model, then :func:`ehf.core.kernel.step`, at every step.
 
     Step j propagates in ``inp.NSUB[j]`` sub-steps of ``inp.DT[j]`` (the first with the
-    measurement, the others without), each with :func:`substep_Q`'s weight. ``CFG`` is
+    measurement, the others without), each with the weight of :func:`ehf.core.kernel.substep_Q`. ``CFG`` is
     :attr:`ehf.core.recursion.Parameters.config`. The state arrays ``x, P, Pbar, lam`` are
     advanced in place; the steps are written to ``out`` (:data:`Outputs`). A failure stops
     the loop with ``info = (status, step, detail, min_eig, gamma_max)``.
@@ -301,7 +291,7 @@ def _record_loop(variant, inp, W, CFG, x, P, Pbar, lam, k0, out, info):
     ws = kernel.workspace()
     for j in range(inp.Y.shape[0]):
         for i in range(inp.NSUB[j]):
-            substep_Q(Qj, inp.QS[j], W.Q, i, inp.GQ[j], W.Q_gap)
+            kernel.substep_Q(Qj, inp.QS[j], W.Q, i, inp.GQ[j], W.Q_gap)
             y = inp.Y[j] if i == 0 else nothing
             _model(variant, cfg.second, x, inp.U[j], inp.DT[j], inp.S[j], at)
             status, detail, min_eig, gamma_max, g, feasible = kernel.step(

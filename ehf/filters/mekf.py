@@ -319,7 +319,7 @@ def _loop(inp, W, gate, omega0, q, b, P, out, info):
     nothing = np.full(inp.Y.shape[1], np.nan)
     for j in range(inp.Y.shape[0]):
         for i in range(inp.NSUB[j]):
-            Qj = inp.QS[j] * W.Q + (2 * i + 1) * inp.GQ[j] * W.Q_gap
+            Qj = inp.QS[j] * W.Q + recursion.gap_weight(i, inp.GQ[j], W.Q_gap)
             y = inp.Y[j] if i == 0 else nothing
             if i == 0:
                 out.x_prior[j, :3] = euler_from_matrix(attitude_matrix(q))
@@ -435,11 +435,11 @@ def run(parameters, state, ys, us, dts, ss, omega0=OMEGA0, q_scale=None, substep
         out.x_prior[k] = now[0].euler()
         now[0], out.x[k], out.P_diag[k], out.innovation[k], out.rejected[k] = step(
             parameters, now[0], ys[k], us[k], dts[k], ss[k], omega0, q_scale[k],
-            gap_q[k] * Q_gap)
+            recursion.gap_weight(0, gap_q[k], Q_gap))
 
     def rest(k, i):
         now[0] = step(parameters, now[0], nothing, us[k], dts[k], ss[k], omega0, q_scale[k],
-                      (2 * i + 1) * gap_q[k] * Q_gap)[0]
+                      recursion.gap_weight(i, gap_q[k], Q_gap))[0]
 
     record_loop.drive(N, substeps, out, first, rest, progress)
     return out, now[0]

@@ -450,12 +450,12 @@ def run(model, parameters, state, ys, f_args=None, h_args=None, q_scale=None, su
         out.x_prior[k] = now[0].x
         now[0], out.x[k], P_post, out.innovation[k], out.rejected[k] = step(
             model, parameters, weights, now[0], ys[k], f_args[k], h_args[k], q_scale[k],
-            gap_q[k] * Q_gap, residual)
+            recursion.gap_weight(0, gap_q[k], Q_gap), residual)
         out.P_diag[k] = np.diag(P_post)
 
     def rest(k, i):
         now[0] = step(model, parameters, weights, now[0], nothing, f_args[k], h_args[k],
-                      q_scale[k], (2 * i + 1) * gap_q[k] * Q_gap, residual)[0]
+                      q_scale[k], recursion.gap_weight(i, gap_q[k], Q_gap), residual)[0]
 
     record_loop.drive(N, substeps, out, first, rest, progress)
     return out, now[0]
@@ -535,7 +535,7 @@ def _loop(variant, inp, W, gate, sigma, x, P, out, info):
     nothing = np.full(inp.Y.shape[1], np.nan)
     for j in range(inp.Y.shape[0]):
         for i in range(inp.NSUB[j]):
-            Qk = inp.QS[j] * W.Q + (2 * i + 1) * inp.GQ[j] * W.Q_gap
+            Qk = inp.QS[j] * W.Q + recursion.gap_weight(i, inp.GQ[j], W.Q_gap)
             y = inp.Y[j] if i == 0 else nothing
             if i == 0:
                 out.x_prior[j] = x

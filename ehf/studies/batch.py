@@ -77,7 +77,7 @@ def _loop(variant, start, inp, TRUTH, WIN, Q_gap, job_rec, job_cfg, C, sums):
         sums.status[b], sums.fail_step[b] = OK, -1
         for j in range(start[r], start[r + 1]):
             for i in range(inp.NSUB[j]):
-                fast.substep_Q(Qj, inp.QS[j], C.Q[c], i, inp.GQ[j], Q_gap)
+                kernel.substep_Q(Qj, inp.QS[j], C.Q[c], i, inp.GQ[j], Q_gap)
                 y = inp.Y[j] if i == 0 else nothing
                 fast._model(variant, cfg.second, x, inp.U[j], inp.DT[j], inp.S[j], at)
                 code, detail, min_eig, gamma_max, g, feasible = kernel.step(
