@@ -1,6 +1,6 @@
 """The batched kernel (ehf.studies.batch) gives the per-record compiled path's numbers, run by run.
 
-Both run the same model and step (ehf.filters.fast._model, ehf.core.kernel.step) operation for
+Both run the same model and step (ehf.filters.fast._model, ehf.core.recursion.step_into) operation for
 operation, and the summary sums the window's steps in the order numpy's mean does, so
 the tables are compared exactly, not to a tolerance.
 """

@@ -1,4 +1,5 @@
-"""The fixed-size compiled step (ehf.core.kernel) computes what ehf.core.recursion states.
+"""The fixed-size compiled step (ehf.core.recursion.step_into, compiled by ehf.core.kernel)
+computes what ehf.core.recursion.step states.
 
 Step by step on random inputs, for every rung, policy, S_bar form and pattern of missing or
 gated measurements; whole runs are compared in tests/test_fast.py.
@@ -24,12 +25,12 @@ n, m = 6, 4
 def compiled():
     import numba
 
-    from ehf.core import kernel
+    from ehf.core import kernel  # noqa: F401 - hands the twins to numba
 
     @numba.njit
     def step(x, P, Pbar, lam, y, at, Q, R, S_bar, CFG):
-        ws = kernel.workspace()
-        status, detail, min_eig, gamma_max, g, feasible = kernel.step(
+        ws = recursion.workspace()
+        status, detail, min_eig, gamma_max, g, feasible = recursion.step_into(
             ws, x, P, Pbar, lam, y, at, Q, R, S_bar, CFG[0])
         return (status, detail, min_eig, gamma_max, g, feasible, ws.x_next.copy(),
                 ws.P_next.copy(), ws.Pbar_next.copy(), ws.lam_next.copy(), ws.x_post.copy(),
@@ -37,8 +38,8 @@ def compiled():
 
     @numba.njit
     def smallest(A, start):
-        ws = kernel.workspace()
-        return kernel.smallest_eigenvalue(A, start, ws.T, ws.d, ws.c)
+        ws = recursion.workspace()
+        return recursion.smallest_eigenvalue(A, start, ws.T, ws.d, ws.c)
 
     return step, smallest
 

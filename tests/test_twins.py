@@ -1,5 +1,6 @@
-"""Each compiled twin of ehf.core.kernel computes what its statement in ehf.core.recursion
-computes, function by function, on random inputs (whole steps: tests/test_kernel.py).
+"""Each compiled twin in ehf.core.recursion (marked ``compiled(of=...)``) computes what its
+statement beside it computes, function by function, on random inputs (whole steps:
+tests/test_kernel.py).
 
 Tolerances follow the conditioning: products and sums to 1e-12 of their scale; factors,
 inverses and solves to eps times the condition number of the matrix, with a margin.
@@ -22,55 +23,55 @@ def kn():
     """The kernel's functions, each behind a compiled wrapper that returns its outputs."""
     import numba
 
-    from ehf.core import kernel as k
+    from ehf.core import kernel  # noqa: F401 - hands the twins to numba
 
     @numba.njit
     def factor(a):
         L = np.zeros_like(a)
-        ok = k.factor(a, a.shape[0], L)
+        ok = rc.factor_into(a, a.shape[0], L)
         return L, ok
 
     @numba.njit
     def tril_inverse(L):
         out = np.zeros_like(L)
-        k.tril_inverse(L, L.shape[0], out)
+        rc.tril_inverse_into(L, L.shape[0], out)
         return out
 
     @numba.njit
     def spd_inverse_from_factor(L_inv):
         out = np.zeros_like(L_inv)
-        k.spd_inverse_from_factor(L_inv, L_inv.shape[0], out)
+        rc.spd_inverse_into(L_inv, L_inv.shape[0], out)
         return out
 
     @numba.njit
     def trace_term(hessian, Pbar):
-        return k.trace_term(hessian, Pbar)
+        return rc.trace_term(hessian, Pbar)
 
     @numba.njit
     def information(P_inv, H_k, R_inv):
         n, q = P_inv.shape[0], H_k.shape[0]
         HtRinv, A = np.zeros((n, q)), np.zeros((n, n))
-        k.information(P_inv, H_k, R_inv, q, HtRinv, A)
+        rc.information_into(P_inv, H_k, R_inv, q, HtRinv, A)
         return A, HtRinv
 
     @numba.njit
     def eq15_check(A, A_factor_inv, gamma, S_bar, s_scalar):
-        ws = k.workspace()
-        return k.eq15_check(A, A_factor_inv, gamma, S_bar, s_scalar, ws.W, ws.T, ws.d, ws.c)
+        ws = rc.workspace()
+        return rc.eq15_check_into(A, A_factor_inv, gamma, S_bar, s_scalar, ws.W, ws.T, ws.d, ws.c)
 
     @numba.njit
     def covariance_form(P, H_k, R_k):
         n, q = P.shape[0], H_k.shape[0]
-        ws = k.workspace()
+        ws = rc.workspace()
         K, PM_inv = np.zeros((n, q)), np.zeros((n, n))
-        ok = k.covariance_form(P, q, H_k, R_k, ws.T, ws.E, ws.L, ws.L_inv, ws.R_inv, K, PM_inv)
+        ok = rc.covariance_form(P, q, H_k, R_k, ws.T, ws.E, ws.L, ws.L_inv, ws.R_inv, K, PM_inv)
         return ok, K, PM_inv
 
     @numba.njit
     def predicted_state(x, fx, F, fH, Pbar, K, y_res, second):
         n = x.shape[0]
         Ky, x_post, x_next = np.zeros(n), np.zeros(n), np.zeros(n)
-        k.predicted_state(x, fx, F, fH, Pbar, K, y_res, y_res.shape[0], second, Ky, x_post,
+        rc.predicted_state_into(x, fx, F, fH, Pbar, K, y_res, y_res.shape[0], second, Ky, x_post,
                           x_next)
         return x_post, x_next
 
@@ -78,44 +79,44 @@ def kn():
     def predicted_matrix(F, PM_inv, Q):
         n = F.shape[0]
         T, out = np.zeros((n, n)), np.zeros((n, n))
-        k.predicted_matrix(F, PM_inv, Q, T, out)
+        rc.predicted_matrix_into(F, PM_inv, Q, T, out)
         return out
 
     @numba.njit
     def multiplier(F, P, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res):
         n, q = F.shape[0], H_k.shape[0]
-        ws = k.workspace()
+        ws = rc.workspace()
         ws.HtRinv[:, :q] = HtRinv
         ws.H_k[:q] = H_k
         ws.y_res[:q] = y_res
-        k.matrix_vector(P, lam, ws.Pl)
-        ok = k.multiplier(ws, F, lam, g, S_bar, G_is_M, xi, q)
+        rc.matrix_vector(P, lam, ws.Pl)
+        ok = rc.multiplier_into(ws, F, lam, g, S_bar, G_is_M, xi, q)
         return ok, ws.lam_next.copy()
 
     @numba.njit
     def quadratic_error(eta, Pbar, P, lam):
         n = P.shape[0]
         Pl, out = np.zeros(n), np.zeros((n, n))
-        k.matrix_vector(P, lam, Pl)
-        k.quadratic_error(eta, Pbar, Pl, out)
+        rc.matrix_vector(P, lam, Pl)
+        rc.quadratic_error_into(eta, Pbar, Pl, out)
         return out
 
     @numba.njit
     def shifted_factor_exists(a, shift, S_bar):
-        return k.shifted_factor_exists(a, shift, S_bar, np.zeros_like(a))
+        return rc.shifted_factor_exists(a, shift, S_bar, np.zeros_like(a))
 
     @numba.njit
     def select_rows(y, hx, H, hH, R, P, Pbar, second, gate):
         n, m = P.shape[0], R.shape[0]
-        ws = k.workspace()
+        ws = rc.workspace()
         at = rc.ModelAt(np.zeros(n), np.zeros((n, n)), np.zeros((n, n, n)), hx, H, hH)
-        q = k.select_rows(ws, y, at, R, P, Pbar, second, gate)
+        q = rc.select_rows(ws, y, at, R, P, Pbar, second, gate)
         return ws.rows[:q].copy(), ws.y_res[:q].copy(), ws.rejected.copy()
 
     @numba.njit
     def substep_Q(QS_j, Q, i, GQ_j, Q_gap):
         out = np.zeros_like(Q)
-        k.substep_Q(out, QS_j, Q, i, GQ_j, Q_gap)
+        rc.substep_Q(out, QS_j, Q, i, GQ_j, Q_gap)
         return out
 
     return dict(substep_Q=substep_Q, factor=factor, tril_inverse=tril_inverse,
@@ -138,7 +139,7 @@ def close(a, b, tol):
     assert np.abs(a - b).max() <= tol * (np.abs(a).max() + 1e-300)
 
 
-SIZES = [(6, 4)]        # the sizes the kernel is compiled for (ehf.core.kernel.N_X, N_Y)
+SIZES = [(rc.N_X, rc.N_Y)]        # the sizes the twins are compiled for
 
 
 @pytest.mark.parametrize("n,m", SIZES)
@@ -252,3 +253,23 @@ def test_measurement_rows_twin(kn):
             np.testing.assert_array_equal(kept, got_rows)
             np.testing.assert_allclose(kept_res, got_res, rtol=1e-12)
             np.testing.assert_array_equal(rejected, got_rej)
+
+
+#: The twins the tests above hold equal to their statements (step_into: tests/test_kernel.py).
+TESTED = {"factor_into", "tril_inverse_into", "spd_inverse_into", "trace_term", "select_rows",
+          "information_into", "covariance_form", "eq15_check_into", "predicted_state_into",
+          "predicted_matrix_into", "multiplier_into", "quadratic_error_into",
+          "shifted_factor_exists", "substep_Q", "step_into"}
+
+
+def test_every_twin_is_tested_and_stands_beside_its_statement():
+    """A twin added to ehf.core.recursion without a test here fails this; and each twin is
+    defined after its statements in the same module (where a reader finds the pair)."""
+    import inspect
+    twins = {fn.__name__: fn for fn, _ in rc.COMPILED if fn.twin_of is not None}
+    assert set(twins) == TESTED
+    for name, fn in twins.items():
+        line = inspect.getsourcelines(fn)[1]
+        for statement in fn.twin_of:
+            assert statement.__module__ == fn.__module__ == rc.__name__, name
+            assert inspect.getsourcelines(statement)[1] < line, name

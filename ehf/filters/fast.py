@@ -1,11 +1,13 @@
 """The compiled engine: the record loop for the CBERS-2 model, compiled with numba.
 
 Each step evaluates the sympy model (``ehf/models/cbers2/_generated.py``) and runs Eqs.
-10-15 in their compiled form, :func:`ehf.core.kernel.step`: the functions of
-:mod:`ehf.core.recursion` written as loops into buffers made once per record. The loop, the
-model's dispatch by variant and the choice of a cache directory are this module's own.
-``tests/test_kernel.py`` holds the kernel equal to :mod:`ehf.core.recursion` step by step, and
-``tests/test_fast.py`` holds whole runs equal to the reference engine.
+10-15 in their compiled form, :func:`ehf.core.recursion.step_into`: the twins that stand
+beside each numpy statement in :mod:`ehf.core.recursion`, written as loops into buffers made
+once per record, which :mod:`ehf.core.kernel` hands to numba. The loop, the model's dispatch
+by variant and the choice of a cache directory are this module's own.
+``tests/test_twins.py`` holds the twins equal to their statements function by function,
+``tests/test_kernel.py`` step by step, and ``tests/test_fast.py`` whole runs equal to the
+reference engine.
 
 Importing this module imports numba; ``engine="numpy"`` never imports it.
 
@@ -34,8 +36,8 @@ import numpy as np
 import numba
 
 from ehf.models.cbers2 import _generated as gen
-from ehf.core import kernel, loop, recursion
-from ehf.core.kernel import N_X, N_Y
+from ehf.core import kernel, loop, recursion  # kernel: hands recursion's twins to numba
+from ehf.core.recursion import N_X, N_Y
 from ehf.models import cbers2
 from ehf.core.recursion import OK, RunResult
 
@@ -179,7 +181,7 @@ def _jit(fn, nrt=True):
     """``numba.njit`` with the cache in :data:`CACHE_DIR` (none where it is None).
 
     ``nrt=False`` compiles without reference counting, for functions that only fill
-    buffers they are given (:data:`ehf.core.kernel.jitable` says why)."""
+    buffers they are given (:data:`ehf.core.kernel.JITABLE` says why)."""
     if CACHE_DIR is None:
         return numba.njit(cache=False, nogil=True, _nrt=nrt)(fn)
     saved = numba.config.CACHE_DIR
@@ -196,7 +198,7 @@ def _jit(fn, nrt=True):
 # The model functions, compiled, and one dispatcher per role that picks the variant by an
 # integer code. The loop calls these globals rather than taking functions as arguments,
 # which would defeat numba's on-disk cache. They are compiled without reference counting,
-# like the step (ehf.core.kernel.jitable), and return their output array: so only functions
+# like the step (ehf.core.kernel.JITABLE), and return their output array: so only functions
 # compiled the same way may call them (a caller that counts references would release the
 # returned array once too often and corrupt the heap).
 KINEMATICS = {"derived": 0, "printed": 1}
@@ -275,10 +277,10 @@ def _model_buffers(n, m):
 
 @_jit
 def _record_loop(variant, inp, W, CFG, x, P, Pbar, lam, k0, out, info):
-    """One chunk of a record: the model, then :func:`ehf.core.kernel.step`, at every step.
+    """One chunk of a record: the model, then :func:`ehf.core.recursion.step_into`, at every step.
 
     Step j propagates in ``inp.NSUB[j]`` sub-steps of ``inp.DT[j]`` (the first with the
-    measurement, the others without), each with the weight of :func:`ehf.core.kernel.substep_Q`. ``CFG`` is
+    measurement, the others without), each with the weight of :func:`ehf.core.recursion.substep_Q`. ``CFG`` is
     :attr:`ehf.core.recursion.Parameters.config`. The state arrays ``x, P, Pbar, lam`` are
     advanced in place; the steps are written to ``out`` (:data:`Outputs`). A failure stops
     the loop with ``info = (status, step, detail, min_eig, gamma_max)``.
@@ -288,13 +290,13 @@ def _record_loop(variant, inp, W, CFG, x, P, Pbar, lam, k0, out, info):
     at = _model_buffers(n, m)
     nothing = np.full(m, np.nan)
     Qj = np.empty((n, n))
-    ws = kernel.workspace()
+    ws = recursion.workspace()
     for j in range(inp.Y.shape[0]):
         for i in range(inp.NSUB[j]):
-            kernel.substep_Q(Qj, inp.QS[j], W.Q, i, inp.GQ[j], W.Q_gap)
+            recursion.substep_Q(Qj, inp.QS[j], W.Q, i, inp.GQ[j], W.Q_gap)
             y = inp.Y[j] if i == 0 else nothing
             _model(variant, cfg.second, x, inp.U[j], inp.DT[j], inp.S[j], at)
-            status, detail, min_eig, gamma_max, g, feasible = kernel.step(
+            status, detail, min_eig, gamma_max, g, feasible = recursion.step_into(
                 ws, x, P, Pbar, lam, y, at, Qj, W.R, W.S_bar, cfg)
             if status != OK:
                 info[0], info[1], info[2], info[3], info[4] = (status, k0 + j, detail, min_eig,

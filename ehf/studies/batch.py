@@ -1,7 +1,7 @@
 """The batched compiled kernel: many runs (records x filter configurations) in one call.
 
 :func:`run_batch` runs every job, a pair (record, configuration), through the model of
-:mod:`ehf.filters.fast` and the step of :mod:`ehf.core.kernel`, exactly as :func:`ehf.filters.fast.run` does,
+:mod:`ehf.filters.fast` and the compiled step :func:`ehf.core.recursion.step_into`, exactly as :func:`ehf.filters.fast.run` does,
 but without Python per run or per step, and keeps per run only its summary: status, the
 step where it stopped, RMSE, ``MSE / mean P`` and mean P per state over a window, the
 shares of steps where Eq. 15 held and where the nominal gamma ran, and the rejected
@@ -66,7 +66,7 @@ def _loop(variant, start, inp, TRUTH, WIN, Q_gap, job_rec, job_cfg, C, sums):
     nothing = np.full(m, np.nan)
     Qj = np.empty((n, n))
     x, P, Pbar, lam = np.empty(n), np.empty((n, n)), np.empty((n, n)), np.empty(n)
-    ws = kernel.workspace()
+    ws = recursion.workspace()
     for b in range(job_rec.size):
         r, c = job_rec[b], job_cfg[b]
         cfg = C.CFG[c]
@@ -77,10 +77,10 @@ def _loop(variant, start, inp, TRUTH, WIN, Q_gap, job_rec, job_cfg, C, sums):
         sums.status[b], sums.fail_step[b] = OK, -1
         for j in range(start[r], start[r + 1]):
             for i in range(inp.NSUB[j]):
-                kernel.substep_Q(Qj, inp.QS[j], C.Q[c], i, inp.GQ[j], Q_gap)
+                recursion.substep_Q(Qj, inp.QS[j], C.Q[c], i, inp.GQ[j], Q_gap)
                 y = inp.Y[j] if i == 0 else nothing
                 fast._model(variant, cfg.second, x, inp.U[j], inp.DT[j], inp.S[j], at)
-                code, detail, min_eig, gamma_max, g, feasible = kernel.step(
+                code, detail, min_eig, gamma_max, g, feasible = recursion.step_into(
                     ws, x, P, Pbar, lam, y, at, Qj, C.R[c], C.S_bar[c], cfg)
                 if code != OK:
                     sums.status[b], sums.fail_step[b] = code, j - start[r]

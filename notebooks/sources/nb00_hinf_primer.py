@@ -349,7 +349,7 @@ for a linear f). The workbook reports $x^+$ as its estimate.
 Section 3 showed the step in 15 lines of numpy. The package computes the same thing more carefully: inverses through Cholesky
 factors (which also test Eq. 15), measurement rows that may be missing, an innovation gate, the Eq. 15 policies and the
 second-order terms. This is the code that runs, in `ehf/core/recursion.py` (the reference engine runs it as it stands; the compiled
-engine runs the same functions written as fixed-size loops, `ehf/core/kernel.py`, which `tests/test_kernel.py` holds equal to these).
+engine runs their twins, written as fixed-size loops beside each of them in the same file, which `tests/test_twins.py` holds equal to these).
 The equation functions:
 """),
     code("""
