@@ -82,3 +82,58 @@ def test_curves_off_scale_at_the_same_value_share_one_note():
     notes = offscale_notes(-1.0, 1.0, "deg", [("ekf", up), ("ehf", up), ("soehf", 2 * up)])
     assert notes == ["EKF, EHF off scale: up to 5 deg", "SOEHF off scale: up to 10 deg"]
     assert offscale_notes(-1.0, 1.0, "deg", [("ekf", up / 10)]) == []
+
+
+def _named_off_scale(fig):
+    """The short names that the panels' off-scale notes name."""
+    names = []
+    for ax in fig.axes:
+        for text in ax.texts:
+            for note in text.get_text().splitlines():
+                if " off scale: " in note:
+                    names += note.split(" off scale: ")[0].split(", ")
+    return names
+
+
+def test_the_ekf_sets_the_scale_and_is_never_named_off_scale(record, wild):
+    figures = [plots.true_errors(wild, record)] + [plots.estimates_by_axis(wild, record, i)
+                                                    for i in range(3)]
+    for fig in figures:
+        named = _named_off_scale(fig)
+        assert "EKF" not in named
+    # ... while the other filters still are (at the paper's gamma they leave every panel).
+    assert set(_named_off_scale(figures[0])) == {"EHF", "SOEHF"}
+
+
+def test_without_the_ekf_every_filter_sets_the_scale_and_is_named(record, wild):
+    fig = plots.true_errors(wild[wild["filter"] != "ekf"], record)
+    assert {"EHF", "SOEHF"} <= set(_named_off_scale(fig))
+
+
+def test_each_band_is_drawn_in_its_filters_colour_and_the_legend_shows_it(record, wild):
+    from matplotlib.colors import to_rgb
+    fig = plots.true_errors(wild, record)
+    names = ("ekf", "ehf", "soehf")
+    for ax in fig.axes:
+        drawn = {a.get_gid(): a for a in ax.get_children() if str(a.get_gid()).startswith("band ")}
+        assert sorted(drawn) == sorted(f"band {n}" for n in names)
+        ekf = drawn["band ekf"]                                   # the reference: filled
+        assert to_rgb(ekf.get_facecolor()[0]) == to_rgb(plots.COLORS["ekf"])
+        ehf, soehf = drawn["band ehf"], drawn["band soehf"]       # the others: outlined
+        for n, line in (("ehf", ehf), ("soehf", soehf)):
+            assert to_rgb(line.get_color()) == to_rgb(plots.COLORS[n])
+            assert line.get_linestyle() == matplotlib.lines.Line2D([], [], ls=plots.STYLES[n]["ls"]).get_linestyle()
+        # Where the two H-infinity bands coincide, the lower one is wider: both show.
+        assert ehf.get_zorder() < soehf.get_zorder() and ehf.get_linewidth() > soehf.get_linewidth()
+        assert max(ehf.get_zorder(), soehf.get_zorder(), ekf.get_zorder()) < min(
+            line.get_zorder() for line in ax.get_lines() if not str(line.get_gid()).startswith("band "))
+    colours = {to_rgb(plots.COLORS[n]) for n in names}
+    assert len(colours) == len(names)
+    legend = {t.get_text(): h for t, h in zip(fig.axes[2].get_legend().get_texts(),
+                                              fig.axes[2].get_legend().legend_handles)}
+    ekf_patch = legend["±3√P EKF"]
+    assert to_rgb(ekf_patch.get_facecolor()) == to_rgb(plots.COLORS["ekf"])
+    for n in ("ehf", "soehf"):
+        patch = legend[f"±3√P {plots.LABELS[n]}"]
+        assert patch.get_facecolor()[3] == 0                      # hollow, as drawn
+        assert to_rgb(patch.get_edgecolor()) == to_rgb(plots.COLORS[n])

@@ -87,23 +87,64 @@ def _reference(estimates):
     return ["ekf"] if "ekf" in names else names
 
 
+def _noted(estimates):
+    """The filters whose excursions off scale a panel's notes name: every filter but the
+    EKF when it ran (it is the reference: it sets the scale, and what of it is cut, its
+    initial transient, is cut on purpose); every filter when it did not (they all set it)."""
+    names = [n for n, _ in _groups(estimates)]
+    reference = _reference(estimates)
+    return [n for n in names if n not in reference] if "ekf" in reference else names
+
+
+def _band_look(name, filled):
+    """How ``name``'s +-3 sqrt(P) band is drawn: keywords of ``fill_between`` for the
+    ``filled`` filter (the first reference, the EKF when it ran), a light fill in its
+    colour; keywords of ``plot`` for every other one, its two edges in its colour and line
+    style, wider the lower its z-order, so that where two bands coincide the one below
+    shows on both sides of the one on top. Every band lies under every error curve.
+    (Translucent fills of every band would blend into grey, a colour no filter has.)"""
+    color, style = COLORS[name], STYLES[name]
+    if name == filled:
+        return dict(facecolor=color, edgecolor="none", alpha=0.15, lw=0, zorder=0.5)
+    return dict(color=color, ls=style["ls"], zorder=style["zorder"] - 1,
+                lw=0.9 + 2.6 * max(0.0, 2.5 - style["zorder"]))
+
+
+def _band(ax, minutes, band, name, filled):
+    """Draw ``name``'s band ``+-band`` against ``minutes`` (:func:`_band_look`), as one
+    artist with ``gid`` "band <name>"; returns its legend handle, a patch that looks like
+    it: filled for ``filled``, outlined in the line's colour and style for the others."""
+    from matplotlib.patches import Patch
+    look = _band_look(name, filled)
+    label = f"±3√P {LABELS[name]}"
+    if name == filled:
+        ax.fill_between(minutes, -band, band, gid=f"band {name}", **look)
+        return Patch(label=label, **look)
+    ax.plot(np.concatenate([minutes, [np.nan], minutes]),
+            np.concatenate([band, [np.nan], -band]), gid=f"band {name}", **look)
+    return Patch(facecolor="none", edgecolor=look["color"], ls=look["ls"],
+                 lw=min(look["lw"], 1.5), label=label)
+
+
 def estimates_by_axis(estimates, record=None, axis=0):
     """Paper Figures 2-4: one axis' angle (left) and gyro bias (right), all filters and truth.
 
     The y-limits come from the truth and the reference filter (the EKF), so that a filter
-    far off does not flatten the others; what runs off scale is named in the panel.
+    far off does not flatten the others; what of the other filters runs off scale is named
+    in the panel (:func:`_noted`).
     """
     angle, bias, word, letter = AXES[axis]
     fig, ax = _figure(1, 2)
     t0 = float(estimates["t"].min())
     has_truth = record is not None and f"{angle}_true" in record
-    reference = _reference(estimates)
+    reference, noted = _reference(estimates), _noted(estimates)
     for a, col in zip(ax[0], (angle, bias)):
         scale, curves = [], []
         for name, g in _groups(estimates):
             a.plot(_minutes(g["t"], t0), g[col], color=COLORS[name], label=LABELS[name],
                    **STYLES[name])
-            curves.append((name, g[col]))
+            if name in noted:
+                curves.append((name, g[col]))
             if name in reference:
                 scale.append(g[col])
         if has_truth:
@@ -137,15 +178,16 @@ def true_errors(estimates, record, states=STATE, clip=None):
     """What the paper could not show: estimate minus truth, with the +-3 sqrt(P) band.
 
     The y range of each panel comes from the reference filter's errors and band (the EKF),
-    so a diverging filter does not flatten the others, and what runs off scale is named
-    in the panel; ``clip`` (state -> half-range) fixes it instead.
+    so a diverging filter does not flatten the others, and which of the other filters runs
+    off scale is named in the panel (:func:`_noted`); ``clip`` (state -> half-range) fixes
+    it instead. The reference's band is filled, the others' are outlined in their colour
+    and line style (:func:`_band_look`), and the legend shows each band as it is drawn.
     """
-    from matplotlib.patches import Patch
-
     fig, ax = _figure(2, 3, sharex=True)
     t0 = float(estimates["t"].min())
     t_true = record["t"].to_numpy(dtype=float)
-    reference = _reference(estimates)
+    reference, noted = _reference(estimates), _noted(estimates)
+    bands = {}
     for a, col in zip(ax.flat, states):
         scale, curves = [], []
         for name, g in _groups(estimates):
@@ -155,8 +197,9 @@ def true_errors(estimates, record, states=STATE, clip=None):
             m = _minutes(t, t0)
             a.plot(m, err, color=COLORS[name], label=LABELS[name],
                    **dict(STYLES[name], lw=0.8))
-            a.fill_between(m, -band, band, color=COLORS[name], alpha=0.12, lw=0)
-            curves.append((name, err))
+            bands[name] = _band(a, m, band, name, reference[0])
+            if name in noted:
+                curves.append((name, err))
             if name in reference:
                 half = t >= t[0] + 0.5 * (t[-1] - t[0])     # after the initial transient
                 scale += [err[half], band[half], -band[half]]
@@ -172,9 +215,8 @@ def true_errors(estimates, record, states=STATE, clip=None):
     for a in ax[1]:
         a.set_xlabel("time [min]")
     handles, labels = ax[0, 2].get_legend_handles_labels()
-    bands = [Patch(color=COLORS[n], alpha=0.25, label=f"±3√P {LABELS[n]}")
-             for n, _ in _groups(estimates)]
-    ax[0, 2].legend(handles + bands, labels + [b.get_label() for b in bands], fontsize=7,
+    handles += list(bands.values())
+    ax[0, 2].legend(handles, labels + [b.get_label() for b in bands.values()], fontsize=7,
                     loc="upper right", ncol=2)
     return fig
 
