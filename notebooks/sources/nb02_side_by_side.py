@@ -56,8 +56,9 @@ construction, so a small P is not what an H∞ filter offers.
     md(r"""
 ## What the paper could not show: the true errors
 
-Each panel shows estimate − truth, with ±3√P bands. The y-range follows the EKF, the reference, after its initial transient, so that a
-filter far off does not flatten the others; a note in the panel names each filter that runs off scale, and how far.
+Each panel shows estimate − truth, with ±3√P bands: the EKF's is the blue fill, the EHF's and the SOEHF's are outlined in their own
+colours and line styles (red dashed, green dotted). The y-range follows the EKF, the reference, after its initial transient, so that a
+filter far off does not flatten the others; a note in the panel names each other filter that runs off scale, and how far.
 """),
     code("""
 plots.true_errors(estimates, record)
@@ -67,10 +68,11 @@ plt.show()
 **What to notice:** the EKF's errors stay inside its ±3√P band. The H∞ filters' bias errors leave the EKF's scale (the notes in the
 panels say by how much): at the paper's γ, runs of mostly EKF steps with γ steps in between, they are broken filters, not robust ones.
 
-**How to read the bands and notes.** The three ±3√P fills are translucent and lie on top of each other, so where they overlap they blend
-into grey rather than the legend's colours: grey means "all three bands", a beige or green rim means an H∞ band wider than the EKF's. A
-note that names the EKF ("EKF off scale") comes from its own first minutes, the initial transient that the y-range leaves out on purpose;
-it is not a divergence.
+**How to read the bands and notes.** The EHF and the SOEHF are nearly the same filter, so their bands lie on top of each other: the red
+outline is drawn wider, under the green one, so that both show. Where their P chatters (a γ step, then an EKF step), the outlines jump
+between two band widths at every step and fill a region in green with a red rim; where they run outside the blue fill, the H∞ filters claim
+a larger P than the EKF. The EKF's own first minutes, the initial transient that the y-range leaves out on purpose, can leave the
+panel: the EKF sets the scale, so the notes never name it, only the filters measured against it.
 
 ### The same figure at a working γ
 
@@ -79,15 +81,26 @@ per-step limit along the run; notebook 4 finds the largest such γ over many rec
 """),
     code("""
 estimates_ok, metrics_ok, _ = compare(record, options=Options(gamma=1e-3))
-plots.true_errors(estimates_ok, record)
+fig = plots.true_errors(estimates_ok, record)
 plt.show()
 held = metrics_ok.drop_duplicates("filter").set_index("filter")
 print("at γ = 0.001, Eq. 15 held at every step:",
       " and ".join(f"{f.upper()} {'yes' if held.loc[f, 'feasible_share'] == 1 else 'no'}" for f in ("ehf", "soehf")))
+from ehf.models.cbers2 import STATE
+t0 = estimates_ok["t"].min()
+last = {}                                  # the last minute at which each filter's error leaves a panel
+for ax, state in zip(fig.axes, STATE):
+    for f, g in estimates_ok.groupby("filter", sort=False):
+        err = g[state].to_numpy() - np.interp(g["t"], record["t"], record[f"{state}_true"])
+        off = g["t"].to_numpy()[np.abs(err) > ax.get_ylim()[1]]
+        last[f] = max(last.get(f, 0.0), (off.max() - t0) / 60 if off.size else 0.0)
+print("errors leave the panels up to minute", ", ".join(f"{last[f]:.2g} ({f.upper()})" for f in last))
 """),
     md(r"""
-**What to notice:** at a γ that Eq. 15 allows, the three filters' errors lie on top of each other, inside the bands (the three fills
-coincide, hence one grey band), and the H∞ filters are practically the EKF. That is the whole range of γ on these data: broken above the limit, indistinguishable from
+**What to notice:** at a γ that Eq. 15 allows, the three filters' errors lie on top of each other, inside the bands (the red and green
+outlines run along the edge of the blue fill: the three bands coincide), and the H∞ filters are practically the EKF. The notes that
+remain come from the first minutes: as the printout says, the H∞ errors leave the panels only as long as the EKF's own do, in its
+initial transient. That is the whole range of γ on these data: broken above the limit, indistinguishable from
 the EKF below it.
 """),
     md("RMSE against truth over the second half of the record (deg, deg/h), and the share of steps at which Eq. 15 held:"),
