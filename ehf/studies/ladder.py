@@ -431,6 +431,32 @@ def _marker(variant):
     return "s" if variant.endswith("|attitude") else "o"
 
 
+def _rank(variant):
+    """The H-infinity filter's place in :data:`ehf.filters.registry.HINF` (EHF 0, SOEHF 1,
+    AEHF 2), None for a Kalman filter: where the H-infinity rungs' points or lines coincide
+    (their J and RMSE agree to three digits), a lower rank is drawn larger, and first."""
+    f = variant.split("|")[0]
+    return registry.HINF.index(f) if f in registry.HINF else None
+
+
+def _size(variant, largest=10.0, step=3.0, kalman=6.0):
+    """Marker size (points) where the rungs' markers can coincide: the EHF's largest, each
+    later H-infinity filter's ``step`` smaller, so that a smaller one sits inside a larger
+    one and both show."""
+    rank = _rank(variant)
+    return kalman if rank is None else max(largest - step * rank, 3.0)
+
+
+def _line(variant):
+    """Colour, line style (the registry's) and width of a rung's horizontal line: the
+    widest for the EHF, under the thinner SOEHF's, so that coincident lines both show."""
+    f = variant.split("|")[0]
+    rank = _rank(variant)
+    lw = 1.2 if rank is None else max(3.2 - 1.4 * rank, 1.0)
+    return dict(color=_color(variant), ls=registry.get(f).style["ls"], lw=lw,
+                zorder=2 + (0 if rank is None else 0.1 * rank))
+
+
 def figure_errors(table, value="median", title="attitude RMSE", unit="deg", log=True):
     """One panel per scenario of a table of :func:`error_table`: each variant's median with
     its paired ratio's interval scaled to it (a dot, a line)."""
@@ -487,14 +513,21 @@ def figure_nees(table, block="attitude"):
 
 
 def figure_energy(table):
-    """The H-infinity variants' energy ratio J (median and largest) against their bound 1/gamma."""
+    """The H-infinity variants' energy ratio J (median and largest) against their bound 1/gamma.
+
+    The rungs' J agree to about three digits, so their markers coincide: each filter has
+    its size (:func:`_size`), the larger drawn first, and a smaller one shows inside it.
+    """
     import matplotlib.pyplot as plt
     t = table[np.isfinite(table["bound"])]
     fig, ax = plt.subplots(figsize=(6.5, 5), layout="constrained")
-    for v, g in t.groupby("variant", sort=False):
-        ax.scatter(g["bound"], g["max_J"], marker=_marker(v), color=_color(v), label=f"{v}: largest J")
-        ax.scatter(g["bound"], g["median_J"], marker=_marker(v), facecolor="white",
-                   edgecolor=_color(v), label=f"{v}: median J")
+    groups = sorted(t.groupby("variant", sort=False), key=lambda vg: _rank(vg[0]) or 0)
+    for v, g in groups:
+        size, z = _size(v) ** 2, 2 + 0.1 * (_rank(v) or 0)
+        ax.scatter(g["bound"], g["max_J"], marker=_marker(v), s=size, color=_color(v),
+                   edgecolor="white", lw=0.5, zorder=z, label=f"{v}: largest J")
+        ax.scatter(g["bound"], g["median_J"], marker=_marker(v), s=size, facecolor="white",
+                   edgecolor=_color(v), lw=1.2, zorder=z, label=f"{v}: median J")
     lim = [min(t["bound"].min(), t["median_J"].min()) / 2, max(t["bound"].max(), t["max_J"].max()) * 2]
     ax.plot(lim, lim, color="0.5", lw=1, ls="--", label="J = 1/γ")
     ax.set(xscale="log", yscale="log", xlabel="bound 1/γ [-]", ylabel="energy ratio J [-]",
@@ -504,15 +537,16 @@ def figure_energy(table):
 
 
 def figure_q_sweep(sweep, title=""):
-    """Attitude and bias RMSE of the EKF against its Q scale, with the H-infinity rungs."""
+    """Attitude and bias RMSE of the EKF against its Q scale, with the H-infinity rungs as
+    horizontal lines (:func:`_line`: coincident ones both show)."""
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8), layout="constrained")
     ekf = sweep[sweep["rung"].str.startswith("ekf")]
     for a, col, unit in ((ax[0], "attitude_rmse", "deg"), (ax[1], "bias_rmse", "deg/h")):
-        a.plot(ekf["Q_scale"], ekf[col], "o-", color=registry.get("ekf").color, label="EKF, Q scaled")
+        a.plot(ekf["Q_scale"], ekf[col], "o-", color=registry.get("ekf").color, label="EKF, Q scaled",
+               zorder=3)
         for _, r in sweep[~sweep["rung"].str.startswith("ekf")].iterrows():
-            a.axhline(r[col], color=_color(r["rung"]), ls="--" if "soehf" in r["rung"] else ":",
-                      label=r["rung"])
+            a.axhline(r[col], label=r["rung"], **_line(r["rung"]))
         a.set(xscale="log", xlabel="Q scale of the EKF [-]",
               ylabel=f"{col.replace('_', ' ')} [{unit}]", title=f"{title} {col.split('_')[0]}")
     ax[0].legend(fontsize=7)
