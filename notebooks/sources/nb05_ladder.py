@@ -84,11 +84,28 @@ view(attitude)["median"]     # attitude RMSE, deg (RMS over phi, theta, psi)
 fig = L.figure_errors(attitude, title="attitude RMSE", unit="deg")
 plots.add_footer(fig, f"ehf.studies.ladder: {N} records per scenario, {L.DURATION:.0f} s each, scored over the second half")
 """),
+    code("""
+def spread(table, unit):
+    # What the figure shows, in numbers: how far the EKF's median moves between scenarios, and, per scenario,
+    # each rung's paired median ratio to the EKF (the Kalman filters one by one, the H-infinity rungs' range per S_bar).
+    ekf = table[table.variant == "ekf"].set_index("scenario")["median"]
+    print(f"{table.variant.nunique()} rungs per scenario; the EKF's median runs from {ekf.min():.2g} to {ekf.max():.2g} {unit} "
+          f"over the scenarios, a factor {ekf.max() / ekf.min():.3g}; ratios to the EKF:")
+    t = table.pivot(index="scenario", columns="variant", values="ratio").reindex(runs.index)
+    out = t[["ukf", "mekf"]].copy()
+    for S in L.S_BARS:
+        h = t[[c for c in t.columns if c.endswith(f"|{S}")]]
+        out[f"H∞ |{S}: lowest"], out[f"H∞ |{S}: highest"] = h.min(axis=1), h.max(axis=1)
+    return out.map(lambda v: float(f"{v:.4g}"))
+
+spread(attitude, "deg")
+"""),
     md(r"""
-**What to notice:** in each scenario the seven rungs sit at the same RMSE (the rows are offset vertically so that each marker shows),
-except the MEKF, which is far to the left in `large_yaw` and `slew` and somewhat to the left on the stress records. The scenarios
-spread over two decades; the rungs within a scenario do not. The H∞ rungs (open markers) sit on the EKF's column everywhere, the
-identity rungs slightly to its right in `slew`.
+**What to notice:** in each scenario the rungs (their number is printed above) sit at the same RMSE, the rows offset vertically so
+that each marker shows, except the MEKF, which is far to the left in `large_yaw` and `slew` and somewhat to the left on the stress
+records (its column of the table). The scenarios move the EKF's RMSE by the printed factor; the rungs within a scenario do not. The H∞
+rungs (open markers: circles S̄ = I, squares S̄ = attitude) sit on the EKF's column everywhere: their ratios hug 1, and the farthest
+from it, the identity rungs in `slew`, are the markers slightly to the EKF's right.
 """),
     code("""
 bias = L.error_table(lad, "bias")
@@ -105,10 +122,13 @@ view(worst)["median"]        # largest attitude error in the scored window, deg 
 fig = L.figure_errors(worst, title="largest attitude error", unit="deg")
 plots.add_footer(fig, f"ehf.studies.ladder: {N} records per scenario, {L.DURATION:.0f} s each, scored over the second half")
 """),
+    code("""
+spread(worst, "deg")
+"""),
     md(r"""
 **What to notice:** the largest errors tell the same story as the RMSE. Robustness to a worst case, which is what γ is meant to buy,
-would show here first; it does not: no H∞ rung has a smaller largest error than the EKF by a visible margin in any scenario. Only the
-MEKF's largest errors differ, by orders of magnitude where the attitude is not small.
+would show here first; it does not: no H∞ rung has a smaller largest error than the EKF by a visible margin in any scenario (the
+"lowest" columns). Only the MEKF's largest errors differ, by the factors in its column where the attitude is not small.
 """),
     md(r"""
 ## 2. Is each filter's P honest? NEES against its χ² band
@@ -128,14 +148,15 @@ table.reindex(index=runs.index, columns=runs.columns).map(lambda v: f"{v:.3g}")
 fig = L.figure_nees(nees, "all")
 plots.add_footer(fig, f"ehf.studies.ladder: {N} records per scenario; NEES from the diagonal of P")
 """),
+    code("""
+for line in L.nees_verdict(lad, "all") + L.nees_verdict(lad, "attitude") + L.nees_verdict(lad, "bias"):
+    print(line)
+"""),
     md(r"""
 **What to notice:** where a rung's marker lies in the grey band its P describes its errors. Every rung is in the band on the default,
-heavy-tailed and bias-ramp records and far to the right of it where the truth leaves the model; the rungs of a scenario lie together,
-except the MEKF in `large_yaw` and `slew`.
-"""),
-    code("""
-for line in L.nees_verdict(lad, "attitude") + L.nees_verdict(lad, "bias"):
-    print(line)
+heavy-tailed and bias-ramp records and far to the right of it where the truth leaves the model (the printout lists, per rung, the
+scenarios inside the band and the range of its NEES). The rungs of a scenario lie together, except the MEKF in `large_yaw` and
+`slew`, where it alone stays in the band.
 """),
     md(r"""
 ## 3. The H∞ promise: the energy ratio J against 1/γ
@@ -158,9 +179,23 @@ energy[energy.scenario.isin(["default", "stress", "large_yaw", "slew"])].drop(co
 fig = L.figure_energy(L.energy_table(lad))
 plots.add_footer(fig, f"ehf.studies.ladder: {N} records per scenario, J of the predicted estimates over each whole record")
 """),
+    code("""
+# How far apart the three H-infinity filters' J are (median and largest J, every scenario and S_bar), and where their gamma differs.
+h = L.energy_table(lad)
+h = h[np.isfinite(h["bound"])].assign(filter=lambda d: d["variant"].str.split("|").str[0])
+J = h.pivot_table(index=["scenario", "S_bar"], columns="filter", values=["median_J", "max_J", "bound"])
+for f in ("soehf", "aehf"):
+    same = np.isclose(J["bound", f], J["bound", "ehf"], rtol=1e-6)
+    apart = max(float((J[v, f][same] / J[v, "ehf"][same] - 1).abs().max()) for v in ("median_J", "max_J"))
+    print(f"{f.upper()}'s J against the EHF's at the same γ: within {apart:.2%} ({same.sum()} of {len(same)} scenario x S̄ cells); "
+          f"its own γ elsewhere: {', '.join(f'{s} ({S})' for s, S in J.index[~same]) or 'nowhere'}")
+"""),
     md(r"""
-**What to notice:** every marker lies orders of magnitude below the dashed line J = 1/γ. The EHF's markers (red) are hidden under the
-SOEHF's (green) because their J agree to the table's three digits: the second-order terms change nothing visible.
+**What to notice:** every marker lies orders of magnitude below the dashed line J = 1/γ (the largest J·γ is printed below). The three
+H∞ filters' markers are drawn inside one another, the EHF's (red) largest, the SOEHF's (green) inside it and the AEHF's (brown)
+smallest, because their J agree to within the shares printed above, far less than a marker's width on these log axes; the
+second-order terms change nothing visible. Where the AEHF's own γ limit differs from the EHF's (printed above), its markers stand
+slightly to the side.
 """),
     code("""
 for line in L.energy_verdict(lad):
@@ -200,6 +235,21 @@ plots.add_footer(fig, f"ehf.studies.ladder.q_sweep: {N} records, medians over ru
 for name, sweep in sweeps.items():
     for rung in ("ehf|attitude", "soehf|attitude"):
         print(f"{name}: " + L.q_verdict(sweep, rung))
+"""),
+    code("""
+for name, sweep in sweeps.items():
+    one = sweep[sweep["rung"] == "ekf Q x1"].iloc[0]
+    rows = sweep[sweep["rung"].isin(["ehf|attitude", "soehf|attitude"])]
+    print(f"{name}, against the EKF at Q x1: " + "; ".join(
+        f"{r.rung} attitude {r.attitude_rmse / one.attitude_rmse - 1:+.2%}, bias {r.bias_rmse / one.bias_rmse - 1:+.2%}"
+        for r in rows.itertuples()))
+"""),
+    md(r"""
+**What to notice:** in `arw3x` the EHF's line (red, wide, dashed) and the SOEHF's (green, dotted, on top of it) lie on each other and
+on the EKF's point at Q × 1: at half the γ limit the H∞ rungs are the EKF, to the shares printed last. The EKF with a larger Q lies
+below both lines in both panels: it lowers the attitude and the bias RMSE at once, which γ did not. The printouts say what the other
+two scenarios show: in `noise3x` a smaller Q beats the H∞ rungs on both; on the stress record no swept Q does, but the H∞ rungs'
+margin over the EKF at Q × 1 is the small one printed last.
 """),
     md("## 6. The answers"),
     md("**Does the SOEHF beat any filter anywhere?** The printout counts, for each pair, the scenario × block × score cells where the "
