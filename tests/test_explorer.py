@@ -124,7 +124,13 @@ def test_axes_scale_from_the_reference_and_name_what_runs_off(explorer):
     scale = max(np.abs(err).max(), 3 * np.sqrt(ekf.P_diag[half, 3]).max())
     lo, hi = ax.get_ylim()
     assert scale <= hi < 3 * scale                      # set by the EKF, not by the wild ones
-    assert "off scale" in explorer.notes["eps_x"].get_text()
+    note = explorer.notes["eps_x"].get_text()
+    assert "off scale" in note and "SOEHF" in note
+    # the EKF sets the scale: its initial transient, cut on purpose, is never noted
+    named = {name for text in (n.get_text() for n in explorer.notes.values())
+             for line in text.splitlines() if " off scale" in line
+             for name in line.split(" off scale")[0].split(", ")}
+    assert "SOEHF" in named and "EKF" not in named
     assert "record default" in explorer.footer and "γ = 0.3333" in explorer.footer
 
 

@@ -31,7 +31,8 @@ from ehf.runs import pipeline
 from ehf.models.cbers2 import STATE, SYMBOLS, UNITS
 from ehf.runs.metrics import nees_band, nees_blocks, rmse_table
 from ehf.runs.options import ENGINE, Options, S_BAR, resolve_engine
-from ehf.apps.plots import COLORS, LABELS, STYLES, add_footer, offscale_notes, provenance, robust_range
+from ehf.apps.plots import (COLORS, LABELS, STYLES, add_footer, noted_filters, offscale_notes,
+                             provenance, reference_filters, robust_range)
 
 #: The menu of filter sets (:func:`ehf.filters.registry.explorer_choices`): the paper's three first.
 FILTER_CHOICES = registry.explorer_choices()
@@ -222,7 +223,7 @@ class Explorer:
             line.set_visible(False)
         for band in self.bands.values():
             band.set_visible(False)
-        reference = ["ekf"] if "ekf" in shown else shown
+        reference, noted = reference_filters(shown), noted_filters(shown)
         half = t >= t[0] + 0.5 * (t[-1] - t[0])           # after the initial transient
         for j, (state, ax) in enumerate(self.axes.items()):
             scale, curves = [], []
@@ -237,7 +238,8 @@ class Explorer:
                 line = self._line(ax, (name, state), COLORS[name], **dict(STYLES[name], lw=0.8))
                 line.set_data(*envelope(minutes, y))
                 line.set_visible(True)
-                curves.append((name, y))
+                if name in noted:
+                    curves.append((name, y))
                 sig3 = 3 * np.sqrt(res.P_diag[:, j])
                 if errors:
                     bx, top = _band(minutes, sig3)

@@ -81,19 +81,28 @@ def offscale_notes(lo, hi, unit, curves):
             for value, names in worst.items()]
 
 
-def _reference(estimates):
-    """The filters that set a figure's scale: the EKF when it ran, else every filter."""
-    names = [n for n, _ in _groups(estimates)]
+def reference_filters(names):
+    """Of the filters ``names`` shown, those that set a panel's scale: the EKF when it ran,
+    else every filter (the figures here and the explorer's)."""
+    names = list(names)
     return ["ekf"] if "ekf" in names else names
 
 
+def noted_filters(names):
+    """Of the filters ``names`` shown, those whose excursions off scale a panel's notes name:
+    every filter but the EKF when it ran (it is the reference: it sets the scale, and what
+    of it is cut, its initial transient, is cut on purpose); every filter when it did not
+    (they all set it)."""
+    names = list(names)
+    return [n for n in names if n != "ekf"] if "ekf" in names else names
+
+
+def _reference(estimates):
+    return reference_filters(n for n, _ in _groups(estimates))
+
+
 def _noted(estimates):
-    """The filters whose excursions off scale a panel's notes name: every filter but the
-    EKF when it ran (it is the reference: it sets the scale, and what of it is cut, its
-    initial transient, is cut on purpose); every filter when it did not (they all set it)."""
-    names = [n for n, _ in _groups(estimates)]
-    reference = _reference(estimates)
-    return [n for n in names if n not in reference] if "ekf" in reference else names
+    return noted_filters(n for n, _ in _groups(estimates))
 
 
 def _band_look(name, filled):

@@ -202,8 +202,10 @@ for line in L.energy_verdict(lad):
     print(line)
 """),
     md(r"""
-**How to read these two lines.** The first is the valid point: J·γ is at most about 5e-4, so the bound 1/γ is three orders of
-magnitude above anything these records reach, and it says nothing about them. The second is *not* evidence against the H∞ filters.
+**How to read these three lines.** The first is the valid point: the largest J·γ it prints is orders of magnitude below 1, so
+the bound 1/γ is far above anything these records reach, and it says nothing about them. The second says why it could not: the
+promise J < 1/γ covers no run here (`ehf.runs.scoring.bound_applies`), because the model is nonlinear, whatever Eq. 15 and the
+a-priori condition did. The third is *not* evidence against the H∞ filters.
 An H∞ filter bounds the worst case of J, not its value on a given record, and on records with near-Gaussian noise the Kalman filter is
 expected to have the lower realised J: notebook 0's first figure shows it on a scalar model, where the H∞ filters' J under Gaussian
 noise is above the Kalman filter's at every γ. A worst-case test would need the worst disturbance, which only a linear model lets us
