@@ -4,7 +4,7 @@ A :class:`Campaign` names what to run: scenarios, filters, values of gamma and S
 of any other option, :attr:`Campaign.grid`), seeds, a record length and the options that
 stay fixed. A *configuration* is one scenario, filter and set of options; a *run* is a
 configuration on one seed's record, identified by ``(config, seed)``
-(:func:`config_key`). :func:`run_campaign` sends one task per record and option set (all
+(:func:`ehf.studies.plan.config_key`; what to run is :mod:`ehf.studies.plan`'s). :func:`run_campaign` sends one task per record and option set (all
 its filters on the same simulated record, so the filters are paired) to Dask workers and
 streams every finished run into an :class:`ehf.studies.store.Store`:
 
@@ -25,14 +25,10 @@ compiled kernels are warmed once per worker (:class:`Warmup`).
 from __future__ import annotations
 
 import contextlib
-import dataclasses
-import hashlib
 import itertools
-import json
 import logging
 import math
 import os
-import socket
 import sys
 import tempfile
 import time
@@ -43,13 +39,13 @@ import pandas as pd
 from distributed import Client, LocalCluster, as_completed
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from ehf.filters import registry
-from ehf.models.cbers2 import simulate as sim
 from ehf.models.cbers2 import STATE
-from ehf.runs.options import ENGINE, Options, resolve_engine
-from ehf.runs.pipeline import arrays, score_record
-from ehf.runs.scoring import MC_COLUMNS
-from ehf.studies.store import KEY, Store
+# What to run, and one run, live in ehf.studies.plan; they are named here too, as they were
+# before that module (and as the command line and older code use them).
+from ehf.studies.plan import (KEY, LABELS, Campaign, Task, as_monte_carlo,  # noqa: F401
+                              config_key, failed_rows, parse_seeds, pending, run_here,
+                              run_task, run_tasks, warm)
+from ehf.studies.store import Store
 
 #: Tasks in flight per worker: enough to keep every worker busy while results are written.
 IN_FLIGHT_PER_WORKER = 2
@@ -75,263 +71,12 @@ CONNECT_TIMEOUT = 10.0
 #: 1.4x as long on a worker as in a plain process (a fifth of the filters' time, spent
 #: on page faults). glibc's default, which adapts to the program, is kept instead.
 DROPPED_ENVIRON = ("MALLOC_TRIM_THRESHOLD_",)
-#: The columns that name a configuration in tables (``config`` is their hash).
-LABELS = ("scenario", "duration", "filter", "gamma", "S_bar", "infeasible")
 
 __all__ = ["Campaign", "Task", "run_campaign", "collect", "stored_rows", "summary",
            "config_key", "warm", "connect", "parse_seeds"]
 
 
-# ---------------------------------------------------------------- what to run
-
-def config_key(record, filter, options, engine):
-    """The hash naming a configuration: everything that defines a run but its seed.
-
-    Parameters
-    ----------
-    record : ehf.models.cbers2.simulate.Scenario
-        The scenario with its record length; its ``seed`` is ignored.
-    filter : str
-    options : ehf.runs.options.Options
-    engine : {"numba", "numpy"}
-        Part of the key: the engines agree to 1e-10, not bit for bit.
-    """
-    what = {"scenario": dataclasses.asdict(dataclasses.replace(record, seed=0)),
-            "filter": filter, "options": options.as_dict(), "engine": engine}
-    text = json.dumps(what, sort_keys=True, default=list)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-@dataclass(frozen=True)
-class Task:
-    """One simulated record and one set of options, run with each of ``filters``.
-
-    Plain data, pickled to the workers, which run it with :func:`run_task`.
-    """
-
-    scenario: str                   # its name in tables
-    record: sim.Scenario            # the scenario, record length applied
-    seed: int
-    options: Options
-    filters: tuple
-    engine: str
-    configs: tuple = None           # config_key of each filter (computed when None)
-
-    def __post_init__(self):
-        if self.configs is None:
-            object.__setattr__(self, "configs", tuple(
-                config_key(self.record, f, self.options, self.engine) for f in self.filters))
-
-    def key(self, filter):
-        """``(config, seed)`` of this task's run of ``filter``."""
-        return self.configs[self.filters.index(filter)], self.seed
-
-    def keys(self):
-        return [(c, self.seed) for c in self.configs]
-
-    def without(self, done):
-        """This task without the filters whose run is in ``done`` (None if nothing is left)."""
-        left = [(f, c) for f, c in zip(self.filters, self.configs) if (c, self.seed) not in done]
-        if not left:
-            return None
-        filters, configs = zip(*left)
-        return dataclasses.replace(self, filters=filters, configs=configs)
-
-
-def _scenario(value):
-    if isinstance(value, sim.Scenario):
-        name = next((n for n, s in sim.SCENARIOS.items()
-                     if dataclasses.replace(s, seed=0) == dataclasses.replace(value, seed=0)),
-                    "custom")
-        return name, value
-    if value not in sim.SCENARIOS:
-        raise ValueError(f"scenario must be one of {tuple(sim.SCENARIOS)} or an "
-                         f"ehf.models.cbers2.simulate.Scenario, got {value!r}")
-    return value, sim.SCENARIOS[value]
-
-
-@dataclass(frozen=True)
-class Campaign:
-    """What a campaign runs: every scenario x option set x seed, with every filter.
-
-    Parameters
-    ----------
-    scenarios : sequence
-        Names of :data:`ehf.models.cbers2.simulate.SCENARIOS`, or :class:`ehf.models.cbers2.simulate.Scenario` objects.
-    filters : sequence of str
-        Names of :data:`ehf.runs.options.FILTERS`.
-    seeds : sequence of int
-        The record seeds, each once.
-    gammas, S_bars : sequence, optional
-        The values of ``gamma`` and ``S_bar`` to cross (default: that of ``options``).
-    duration : float, optional
-        Record length in s (default: each scenario's own, one orbit).
-    options : ehf.runs.options.Options
-        Everything the grid does not vary.
-    engine : {"auto", "numba", "numpy"}
-    grid : tuple of (str, tuple) pairs
-        Further option axes, e.g. ``(("infeasible", ("guard", "bound")),)``.
-
-    Raises
-    ------
-    ValueError
-        For an unknown scenario or filter, a repeated or non-integer seed, a duration
-        that is not positive, or any option value :class:`~ehf.runs.options.Options` refuses.
-    """
-
-    scenarios: tuple = ("default",)
-    filters: tuple = registry.PAPER
-    seeds: tuple = tuple(range(10))
-    gammas: tuple | None = None
-    S_bars: tuple | None = None
-    duration: float | None = None
-    options: Options = field(default_factory=Options)
-    engine: str = ENGINE
-    grid: tuple = ()
-
-    def __post_init__(self):
-        set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
-        scenarios = (self.scenarios,) if isinstance(self.scenarios, (str, sim.Scenario)) \
-            else tuple(self.scenarios)
-        set_("scenarios", tuple(_scenario(s) for s in scenarios))
-        if not self.scenarios:
-            raise ValueError("a campaign needs at least one scenario")
-        set_("filters", registry.check(self.filters))
-        seeds = tuple(self.seeds)
-        if not seeds or any(isinstance(s, bool) or int(s) != s for s in seeds):
-            raise ValueError(f"seeds must be one or more integers, got {list(seeds)[:5]}")
-        seeds = tuple(int(s) for s in seeds)
-        if len(set(seeds)) != len(seeds):
-            raise ValueError("seeds must be distinct")
-        set_("seeds", seeds)
-        if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
-            raise ValueError(f"duration must be a positive number of seconds, got {self.duration}")
-        set_("engine", resolve_engine(self.engine))
-        set_("grid", tuple((name, tuple(values)) for name, values in self.grid))
-        names = [name for name, _ in self.axes()]
-        if len(set(names)) != len(names):
-            raise ValueError(f"an option is given twice among gammas, S_bars and grid: {names}")
-        for name, values in self.axes():
-            if not values:
-                raise ValueError(f"no values given for {name}")
-        self.option_sets()                  # every combination checked now, not on a worker
-
-    def axes(self):
-        """The options the campaign varies, with their values: gamma, S_bar, then the grid."""
-        axes = [("gamma", self.gammas), ("S_bar", self.S_bars), *self.grid]
-        return [(name, tuple(values)) for name, values in axes if values is not None]
-
-    def option_sets(self):
-        """Every combination of the axes' values, as checked :class:`Options`."""
-        axes = self.axes()
-        names = [name for name, _ in axes]
-        out = []
-        for values in itertools.product(*(v for _, v in axes)):
-            changes = {n: (tuple(v) if isinstance(v, list) else v) for n, v in zip(names, values)}
-            out.append(self.options.replace(**changes))
-        return out
-
-    def tasks(self):
-        """Every task, seed by seed, so that an interrupted campaign has whole seeds."""
-        settings = []                   # (name, record, options, configs), hashed once each
-        for name, record in self.scenarios:
-            if self.duration is not None:
-                record = dataclasses.replace(record, duration=float(self.duration))
-            for opts in self.option_sets():
-                configs = tuple(config_key(record, f, opts, self.engine) for f in self.filters)
-                settings.append((name, record, opts, configs))
-        return [Task(name, record, seed, opts, self.filters, self.engine, configs)
-                for seed in self.seeds for name, record, opts, configs in settings]
-
-    def keys(self):
-        """Every ``(config, seed)`` of the campaign, each once."""
-        return list(dict.fromkeys(k for t in self.tasks() for k in t.keys()))
-
-
-def pending(tasks, done):
-    """``tasks`` without the runs in ``done`` nor any run twice (a value repeated in an
-    axis names the same runs again): each ``(config, seed)`` is sent at most once."""
-    seen, out = set(done), []
-    for task in tasks:
-        left = task.without(seen)
-        if left is not None:
-            out.append(left)
-            seen.update(left.keys())
-    return out
-
-
-def parse_seeds(text):
-    """``"N"`` for seeds 0 ... N-1, or ``"A:B"`` for A ... B-1 (a ValueError otherwise)."""
-    try:
-        if ":" in text:
-            a, b = (int(v) for v in text.split(":"))
-        else:
-            a, b = 0, int(text)
-    except ValueError:
-        raise ValueError(f"--seeds takes N or A:B (integers), got {text!r}") from None
-    if b <= a:
-        raise ValueError(f"--seeds {text!r} names no seed")
-    return tuple(range(a, b))
-
-
 # ---------------------------------------------------------------- on a worker
-
-def _labels(task, filter):
-    S_bar = task.options.S_bar
-    return dict(config=task.key(filter)[0], seed=task.seed, scenario=task.scenario,
-                duration=float(task.record.duration), filter=filter,
-                gamma=float(task.options.gamma),
-                S_bar=S_bar if isinstance(S_bar, str) else json.dumps(S_bar),
-                infeasible=task.options.infeasible,
-                options=json.dumps(task.options.as_dict(), sort_keys=True, default=list),
-                engine=task.engine)
-
-
-def _where():
-    return f"{socket.gethostname()}:{os.getpid()}"
-
-
-def failed_rows(task, error, run_s=float("nan")):
-    """The rows that record ``task`` as failed, with ``error`` (text or exception)."""
-    if isinstance(error, BaseException):
-        error = f"{type(error).__name__}: {error}"
-    nan = float("nan")
-    labels = {f: _labels(task, f) for f in task.filters}
-    return [dict(labels[f], state=s, **{c: nan for c in MC_COLUMNS[2:]}, status="failed",
-                 error=str(error), kernel_s=nan, run_s=run_s, worker="", finished=time.time())
-            for f in task.filters for s in STATE]
-
-
-def run_task(task):
-    """Simulate the task's record and run every filter on it; never raises.
-
-    Returns
-    -------
-    list of dict
-        One row per filter and state, with the columns of :data:`ehf.studies.store.COLUMNS`.
-    """
-    start = time.perf_counter()
-    try:
-        a = arrays(sim.simulate(task.record, seed=task.seed))
-        scored = score_record(a, task.filters, task.options, task.engine, catch=True)
-    except Exception as exc:        # noqa: BLE001 - the record itself failed: every filter
-        return failed_rows(task, exc, time.perf_counter() - start)
-    run_s, where, now = time.perf_counter() - start, _where(), time.time()
-    labels = {f: _labels(task, f) for f in task.filters}
-    return [dict(labels[r["filter"]], **r, run_s=run_s, worker=where, finished=now)
-            for r in scored]
-
-
-def run_tasks(tasks):
-    """:func:`run_task` on each of ``tasks`` in turn: the runs of one Dask task.
-
-    Returns
-    -------
-    list of list of dict
-        The rows of each task.
-    """
-    return [run_task(task) for task in tasks]
-
 
 def in_tasks(tasks, workers):
     """``tasks`` cut into consecutive groups of about :data:`TASK_STEPS` filter-steps,
@@ -352,15 +97,6 @@ def in_tasks(tasks, workers):
     if group:
         groups.append(tuple(group))
     return groups
-
-
-def warm(engine="numba"):
-    """Compile (or load from numba's cache) every kernel a run uses; returns the seconds."""
-    start = time.perf_counter()
-    if engine == "numba":
-        a = arrays(sim.simulate(sim.DEFAULT, duration=10.0))
-        score_record(a, registry.PAPER, Options(gamma=1e-3), "numba")
-    return time.perf_counter() - start
 
 
 class Warmup(WorkerPlugin):
@@ -579,24 +315,6 @@ def stored_rows(campaign, store):
     wanted = pd.DataFrame(campaign.keys(), columns=list(KEY))
     store = store if isinstance(store, Store) else Store(store)
     return wanted.merge(store.read(), on=list(KEY))     # in the campaign's order
-
-
-def as_monte_carlo(rows, seeds, filters):
-    """A campaign's rows of one configuration per filter as :func:`ehf.studies.montecarlo.monte_carlo`'s
-    table (``run`` is the seed's position in ``seeds``). A failed run raises, as it would
-    have in :func:`~ehf.studies.montecarlo.monte_carlo`."""
-    failed = rows[rows["status"] == "failed"]
-    if len(failed):
-        r = failed.iloc[0]
-        raise RuntimeError(f"{len(failed.drop_duplicates(list(KEY)))} run(s) failed, e.g. "
-                           f"{r['filter']} on seed {r['seed']}: {r['error']}")
-    position = lambda values: {v: i for i, v in enumerate(values)}  # noqa: E731
-    out = rows.assign(run=rows["seed"].map(position(seeds)),
-                      diverged=rows["status"] == "diverged",
-                      _f=rows["filter"].map(position(filters)),
-                      _s=rows["state"].map(position(STATE))).sort_values(["run", "_f", "_s"])
-    cols = ["run", "seed", *MC_COLUMNS, "diverged"]
-    return out[cols].astype({"run": int, "seed": int, "diverged": bool}).reset_index(drop=True)
 
 
 def summary(source):

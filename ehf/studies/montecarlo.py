@@ -9,21 +9,15 @@ record length.
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
-
 import numpy as np
 import pandas as pd
 
 from ehf.filters import registry
 from ehf.models.cbers2 import simulate as sim
 from ehf.models.cbers2 import STATE
-from ehf.runs.metrics import error_metrics
-from ehf.runs.options import ENGINE, Options
-from ehf.runs.options import resolve_engine
-from ehf.runs.pipeline import arrays, run_arrays, score_record, workers_for
-from ehf.runs.scoring import MC_COLUMNS
+from ehf.runs.options import ENGINE, Options, resolve_engine
+from ehf.studies import plan
 from ehf.studies.stats import paired_bootstrap
-from ehf.core.recursion import FilterError
 
 
 def run_seeds(n_runs, base_seed=1000):
@@ -72,30 +66,25 @@ def monte_carlo(n_runs=40, scenario=sim.DEFAULT, filters=registry.PAPER, options
         raise ValueError(f"n_runs must be >= 1, got {n_runs}")
     filters = registry.check(filters)
     engine = resolve_engine(engine)
-    changes = {} if duration is None else {"duration": float(duration)}
     seeds = run_seeds(n_runs, base_seed)
-
-    if scheduler is not None:
-        from ehf.studies import campaign
-        spec = campaign.Campaign(scenarios=(scenario,), filters=filters, seeds=tuple(seeds),
-                                 duration=duration, options=options, engine=engine)
-        rows = campaign.collect(spec, None if scheduler == "local" else scheduler, store,
-                                workers=workers)
-        return campaign.as_monte_carlo(rows, seeds, filters)
-
-    def one(task):
-        i, seed = task
-        a = arrays(sim.simulate(scenario, seed=seed, **changes))
-        return [{"run": i, "seed": seed, **{c: r[c] for c in MC_COLUMNS},
-                 "diverged": r["status"] == "diverged"}
-                for r in score_record(a, filters, options, engine)]
-
-    with ThreadPoolExecutor(workers_for(n_runs, engine, workers)) as pool:
-        rows = [r for chunk in pool.map(one, enumerate(seeds)) for r in chunk]
-    return pd.DataFrame(rows)
+    spec = plan.Campaign(scenarios=(scenario,), filters=filters, seeds=tuple(seeds),
+                         duration=duration, options=options, engine=engine)
+    return plan.as_monte_carlo(campaign_rows(spec, scheduler, store, workers), seeds, filters)
 
 
-#: The per-run scores :func:`score_record` gives for each filter and state.
+def campaign_rows(spec, scheduler=None, store=None, workers=None):
+    """The rows of the campaign ``spec`` (:class:`ehf.studies.plan.Campaign`): on threads here
+    without a ``scheduler`` (:func:`ehf.studies.plan.run_here`), else as a Dask campaign
+    (:func:`ehf.studies.campaign.collect`; ``"local"`` for a local cluster of ``workers``
+    processes, resumable in ``store``). The same tasks and rows either way: each study
+    below is written once, on these rows."""
+    if scheduler is None:
+        return plan.run_here(spec, workers)
+    from ehf.studies import campaign
+    return campaign.collect(spec, None if scheduler == "local" else scheduler, store,
+                            workers=workers)
+
+
 def summary(mc):
     """Mean RMSE per filter and state over the runs, with its standard error.
 
@@ -154,22 +143,15 @@ def gamma_sweep(gammas, n_runs=10, scenario=sim.DEFAULT, filters=("ehf", "soehf"
         ``diverged`` (count).
     """
     gammas = [float(g) for g in gammas]
-    if scheduler is not None:
-        from ehf.studies import campaign
-        seeds = run_seeds(n_runs, base_seed)
-        filters = registry.check(filters)
-        spec = campaign.Campaign(scenarios=(scenario,), filters=filters, seeds=tuple(seeds),
-                                 gammas=tuple(gammas), duration=duration, options=options,
-                                 engine=engine)
-        rows = campaign.collect(spec, None if scheduler == "local" else scheduler, store,
-                                workers=workers)
-        runs = {g: campaign.as_monte_carlo(rows[rows["gamma"] == g], seeds, filters)
-                for g in gammas}
+    seeds = run_seeds(n_runs, base_seed)
+    filters = registry.check(filters)
+    spec = plan.Campaign(scenarios=(scenario,), filters=filters, seeds=tuple(seeds),
+                         gammas=tuple(gammas), duration=duration, options=options,
+                         engine=engine)
+    rows = campaign_rows(spec, scheduler, store, workers)
     out = []
     for g in gammas:
-        mc = runs[g] if scheduler is not None else \
-            monte_carlo(n_runs, scenario, filters, options.replace(gamma=g), base_seed,
-                        duration, engine, workers)
+        mc = plan.as_monte_carlo(rows[rows["gamma"] == g], seeds, filters)
         agg = mc.groupby(["filter", "state"], sort=False).agg(
             rmse=("rmse", "mean"), feasible_share=("feasible_share", "mean"),
             nominal_share=("nominal_share", "mean"), diverged=("diverged", "sum")).reset_index()
@@ -225,10 +207,10 @@ def policy_study(policies=("bound", "ekf", "guard"), scenarios=("default", "stre
                  engine=ENGINE, workers=None, scheduler=None, store=None):
     """Which Eq. 15 policy lets the H-infinity filters finish, and how well they do.
 
-    Every policy runs on the same seeded records of each scenario, beside the EKF.
-    With ``scheduler`` (and optionally ``store``, see :func:`monte_carlo`) the study is one
-    campaign on that Dask scheduler, the policies a grid axis; the EKF then runs once per
-    policy (it never uses the policy, so its numbers are the same).
+    Every policy runs on the same seeded records of each scenario, beside the EKF: one
+    campaign (:func:`campaign_rows`; on threads here, or on the Dask ``scheduler``, see
+    :func:`monte_carlo`), the policies a grid axis. The EKF runs once per policy (it never
+    uses the policy, so its numbers are the same).
 
     Parameters
     ----------
@@ -248,55 +230,19 @@ def policy_study(policies=("bound", "ekf", "guard"), scenarios=("default", "stre
         completed`` (ran to the end) and ``bias_ratio``, the mean gyro-bias RMSE over the
         EKF's on the same record (NaN where the filter stopped).
     """
-    engine = resolve_engine(engine)
     biases = [STATE.index(s) for s in ("eps_x", "eps_y", "eps_z")]
-    if scheduler is not None:
-        return _policy_campaign(policies, scenarios, n_runs, filters, options, base_seed,
-                                engine, workers, scheduler, store, biases)
-
-    def bias_rmse(a, name, opts):
-        res = run_arrays(a, name, opts, engine=engine)
-        return error_metrics(a.t, res.x, res.P_diag, a.truth)["rmse"].to_numpy()[biases].mean()
-
-    def one(task):
-        scenario, seed = task
-        a = arrays(sim.simulate(sim.SCENARIOS[scenario], seed=seed))
-        ekf = bias_rmse(a, "ekf", options)
-        rows = []
-        for policy in policies:
-            opts = options.replace(infeasible=policy)
-            for name in filters:
-                try:
-                    ratio, completed = bias_rmse(a, name, opts) / ekf, True
-                except FilterError:
-                    ratio, completed = np.nan, False
-                rows.append(dict(scenario=scenario, policy=policy, filter=name, seed=seed,
-                                 completed=completed, bias_ratio=ratio))
-        return rows
-
-    tasks = [(sc, seed) for sc in scenarios for seed in run_seeds(n_runs, base_seed)]
-    with ThreadPoolExecutor(workers_for(len(tasks), engine, workers)) as pool:
-        rows = [r for chunk in pool.map(one, tasks) for r in chunk]
-    return pd.DataFrame(rows)
-
-
-def _policy_campaign(policies, scenarios, n_runs, filters, options, base_seed, engine, workers,
-                     scheduler, store, biases):
-    """:func:`policy_study` as one campaign: the same rows, in the same order."""
-    from ehf.studies import campaign
     seeds = run_seeds(n_runs, base_seed)
-    spec = campaign.Campaign(scenarios=tuple(scenarios), filters=("ekf", *filters),
-                             seeds=tuple(seeds), duration=None, options=options, engine=engine,
-                             grid=(("infeasible", tuple(policies)),))
-    rows = campaign.collect(spec, None if scheduler == "local" else scheduler, store,
-                            workers=workers)
+    # The EKF never reads the policy: it runs once per policy, with the same numbers.
+    spec = plan.Campaign(scenarios=tuple(scenarios), filters=("ekf", *filters),
+                         seeds=tuple(seeds), duration=None, options=options, engine=engine,
+                         grid=(("infeasible", tuple(policies)),))
+    rows = campaign_rows(spec, scheduler, store, workers)
     failed = rows[rows["status"] == "failed"]
     if len(failed):
         raise RuntimeError(f"a run failed: {failed.iloc[0]['error']}")
-    bias = {key: g["rmse"].to_numpy()[biases].mean()
-            for key, g in rows.groupby(["scenario", "infeasible", "filter", "seed"], sort=False)}
-    ok = {key: (g["status"] == "ok").all()
-          for key, g in rows.groupby(["scenario", "infeasible", "filter", "seed"], sort=False)}
+    runs = rows.groupby(["scenario", "infeasible", "filter", "seed"], sort=False)
+    bias = {key: g["rmse"].to_numpy()[biases].mean() for key, g in runs}
+    ok = {key: (g["status"] == "ok").all() for key, g in runs}
     out = []
     for scenario in scenarios:
         for seed in seeds:

@@ -29,12 +29,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ehf.data.files import atomic_file, fsync_dir
+from ehf.studies.plan import KEY
 
 #: The format this module writes; a store of another format is refused.
 FORMAT = "ehf-campaign-store/1"
 MARKER = "ehf-store.json"
-#: A run's identity: its configuration and its seed.
-KEY = ("config", "seed")
 
 #: The columns of every part, in order. Metrics are NaN where a filter did not finish.
 SCHEMA = pa.schema([
