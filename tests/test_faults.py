@@ -566,6 +566,12 @@ def test_a_failed_run_leaves_the_earlier_output_untouched(capsys, tmp_path, clea
 
 # ----------------------------------------------------------------------------- 6. SIGINT
 
+def default_sigint():
+    """SIGINT's default action in the child, whatever the suite inherited: a shell that runs
+    it in the background starts children with SIGINT ignored (tests/test_outputs.py)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.fixture(scope="module")
 def long_record(recdir):
     return save(simulate(duration=7200.0), recdir / "two_hours.csv")
@@ -580,7 +586,8 @@ def test_sigint_while_writing_leaves_old_or_new_whole(tmp_path, clean, long_reco
     old_manifest = (out / "run.json").read_text()
     proc = subprocess.Popen([sys.executable, "-m", "ehf", "compare", str(long_record),
                              "--out", str(out), "--quiet"], cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            preexec_fn=default_sigint)
     try:
         deadline = time.monotonic() + 120
         staged = False

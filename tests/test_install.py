@@ -4,6 +4,7 @@ no writable cache, the console script."""
 import os
 import subprocess
 import sys
+import sysconfig
 import venv
 import zipfile
 from pathlib import Path
@@ -46,12 +47,20 @@ def test_the_wheel_carries_the_records_and_the_data_card(wheel):
 
 @pytest.mark.slow
 def test_wheel_installs_into_a_clean_venv_and_runs_compare_from_elsewhere(wheel, tmp_path):
-    """pip install of the wheel (no network: dependencies come from this environment),
-    then the console script from an unrelated directory, on the shipped record."""
+    """pip install of the wheel (no network: dependencies come from the environment that
+    runs this test), then the console script from an unrelated directory, on the shipped
+    record."""
     env_dir = tmp_path / "venv"
-    venv.create(env_dir, system_site_packages=True, with_pip=True)
+    venv.create(env_dir, with_pip=True)
     python = env_dir / "bin" / "python"
     env = clean_env()
+    # The dependencies of *this* environment (a venv, as on Debian, or not): its site
+    # directories, after the new venv's own, so the wheel's ehf comes first. Not
+    # system_site_packages, which would see the base interpreter's packages instead.
+    inner = run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                cwd=tmp_path, env=env).stdout.strip()
+    outer = {sysconfig.get_paths()[k] for k in ("purelib", "platlib")}
+    Path(inner, "outer-environment.pth").write_text("\n".join(sorted(outer)) + "\n")
     run([str(python), "-m", "pip", "install", "--no-deps", "--no-index", "-q", str(wheel)],
         cwd=tmp_path, env=env)
     elsewhere = tmp_path / "elsewhere"

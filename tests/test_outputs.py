@@ -324,6 +324,13 @@ SLOW_WRITER = textwrap.dedent("""
 """)
 
 
+def default_sigint():
+    """In the child, SIGINT's default action: a shell running the suite in the background
+    (``nohup python -m pytest &``) starts its children with SIGINT ignored, and Python keeps
+    an ignored SIGINT ignored, so the signal these tests send would never arrive."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize("with_previous", [True, False])
 def test_sigint_during_a_run_leaves_the_previous_output_or_nothing(tmp_path, with_previous):
     out, marker = tmp_path / "out", tmp_path / "marker"
@@ -331,7 +338,7 @@ def test_sigint_during_a_run_leaves_the_previous_output_or_nothing(tmp_path, wit
     proc = subprocess.Popen([sys.executable, "-c", SLOW_WRITER, str(out), str(marker)],
                             cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=default_sigint)
     try:
         deadline = time.monotonic() + 60
         while not (marker.exists() and marker.read_text()):
