@@ -244,22 +244,28 @@ def test_finding_filtered_estimate_has_no_guarantee():
     assert filt.J_max > 8 * filt.bound
 
 
+def random_systems(seed, count, steps, F_scale):
+    """``count`` random systems of 1-3 states and 1-2 measurements, each as
+    ``(F, H, Q, R, P0, S_bar, steps)`` with a number of steps in ``range(*steps)``."""
+    rng = np.random.default_rng(seed)
+
+    def spd(k):
+        a = rng.normal(size=(k, k))
+        return a @ a.T + 0.1 * np.eye(k)
+
+    for _ in range(count):
+        n, m = int(rng.integers(1, 4)), int(rng.integers(1, 3))
+        N = int(rng.integers(*steps))
+        F, H = F_scale * rng.normal(size=(n, n)), rng.normal(size=(m, n))
+        yield F, H, 0.3 * spd(n), 0.5 * spd(m), spd(n), 0.5 * spd(n), N
+
+
 def test_the_a_priori_condition_decides_on_random_systems():
     """Random 1-3 state systems: at 0.9 gamma_prior the predicted worst case is below
     1/gamma; between gamma_prior and gamma_eq15 (Eq. 15 at every step, the a-priori
     condition not) it is above. gamma_limits agrees with the filter's own Eq. 15 check."""
-    rng = np.random.default_rng(3)
     gaps = 0
-    for _ in range(12):
-        n, m = int(rng.integers(1, 4)), int(rng.integers(1, 3))
-        steps = int(rng.integers(3, 9))
-
-        def spd(k):
-            a = rng.normal(size=(k, k))
-            return a @ a.T + 0.1 * np.eye(k)
-
-        Fr, Hr = 0.7 * rng.normal(size=(n, n)), rng.normal(size=(m, n))
-        Qr, Rr, P0r, Sr = 0.3 * spd(n), 0.5 * spd(m), spd(n), 0.5 * spd(n)
+    for Fr, Hr, Qr, Rr, P0r, Sr, steps in random_systems(3, 12, (3, 9), 0.7):
         g_prior, g_eq15 = gamma_limits(Fr, Hr, Qr, Rr, P0r, steps, S_bar=Sr)
         ok = adversarial_disturbances(Fr, Hr, Qr, Rr, P0r, 0.9 * g_prior, steps, S_bar=Sr,
                                       starts=0)
@@ -386,18 +392,8 @@ def test_for_the_a_posteriori_filter_eq15_at_every_step_is_the_condition():
     """Random 1-3 state systems, at gammas up to just below the Eq. 15 limit of the whole
     run (beyond the a-priori limit where there is a gap): the a-posteriori filter's worst
     case is below 1/gamma wherever Eq. 15 held at every step; above the limit Eq. 15 fails."""
-    rng = np.random.default_rng(19)
     worst, gaps = 0.0, 0
-    for _ in range(40):
-        n, m = int(rng.integers(1, 4)), int(rng.integers(1, 3))
-        steps = int(rng.integers(2, 8))
-
-        def spd(k):
-            a = rng.normal(size=(k, k))
-            return a @ a.T + 0.1 * np.eye(k)
-
-        Fr, Hr = 0.8 * rng.normal(size=(n, n)), rng.normal(size=(m, n))
-        Qr, Rr, P0r, Sr = 0.3 * spd(n), 0.5 * spd(m), spd(n), 0.5 * spd(n)
+    for Fr, Hr, Qr, Rr, P0r, Sr, steps in random_systems(19, 40, (2, 8), 0.8):
         g_prior, g_eq15 = gamma_limits(Fr, Hr, Qr, Rr, P0r, steps, S_bar=Sr)
         gaps += g_eq15 > 1.05 * g_prior
         for g in (0.5 * g_eq15, 0.99 * g_eq15):
