@@ -564,6 +564,35 @@ def test_a_failed_run_leaves_the_earlier_output_untouched(capsys, tmp_path, clea
     assert leftovers(tmp_path) == []
 
 
+def test_an_earlier_output_with_the_users_files_in_it_is_not_replaced(capsys, tmp_path, clean):
+    """Issue 22, case 1: the user put a record and notes into an earlier output folder and
+    runs on that record into the same folder. Nothing of theirs may go: the folder is
+    refused, naming the files; with --force too, since it holds the input record."""
+    out = tmp_path / "results"
+    rc, _, err = run(capsys, "compare", clean, "--out", out, "--no-figures")
+    assert rc == 0, err
+    mine = out / "my_telemetry.csv"
+    mine.write_bytes(Path(clean).read_bytes())
+    (out / "NOTES.txt").write_text("what I saw")
+    (out / "drafts").mkdir()
+    before = snapshot(out)
+    rc, _, err = run(capsys, "compare", mine, "--out", out, "--no-figures")
+    assert_error_line(rc, err, r"results", r"NOTES\.txt", r"drafts/", r"my_telemetry\.csv")
+    assert snapshot(out) == before
+    rc, _, err = run(capsys, "compare", mine, "--out", out, "--no-figures", "--force")
+    assert_error_line(rc, err, r"results", r"my_telemetry\.csv", r"reads")
+    assert snapshot(out) == before
+    assert leftovers(tmp_path) == []
+    # With the user's notes moved out, --force replaces the folder as it says, and an
+    # earlier output holding only its own files is replaced without it.
+    (out / "NOTES.txt").unlink()
+    (out / "drafts").rmdir()
+    mine.unlink()
+    rc, _, err = run(capsys, "compare", clean, "--out", out, "--no-figures")
+    assert rc == 0, err
+    assert sorted(p.name for p in out.iterdir()) == ["estimates.csv", "metrics.csv", "run.json"]
+
+
 # ----------------------------------------------------------------------------- 6. SIGINT
 
 def default_sigint():

@@ -89,7 +89,8 @@ def _parser(prog="python -m ehf"):
                         "record (default: the shipped one-orbit record)")
     c.add_argument("--out", default="out",
                    help="output folder: created if absent, replaced whole if it holds an earlier "
-                        "ehf output (its run.json); anything else is refused unless --force")
+                        "ehf output (its run.json) and nothing else; anything else is refused "
+                        "unless --force (never one that holds the input record)")
     c.add_argument("--force", action="store_true",
                    help="replace --out even if it is not an earlier ehf output")
     c.add_argument("--filters", default=",".join(registry.PAPER),
@@ -276,7 +277,7 @@ def compare(args):
                       kinematics=args.kinematics, dss=args.dss, gate=args.gate)
     engine = opt.resolve_engine(args.engine)
     # Checked before the run; nothing is created until the results are written.
-    out = outputs.OutputDir(args.out, force=args.force)
+    out = outputs.OutputDir(args.out, force=args.force, keep=[path])
     record = data.load(path, impossible=args.impossible)
     progress = _Progress(args.quiet, filters)
     progress.say(f"{path}: {len(record)} samples over "

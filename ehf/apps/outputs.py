@@ -283,6 +283,25 @@ def read_manifest(folder):
     return content if isinstance(content, dict) and content.get("tool") == TOOL else None
 
 
+def _not_written_by(folder, earlier):
+    """The files and folders in ``folder`` that its manifest ``earlier`` does not list
+    (relative names, sorted): what replacing the folder would delete of someone else's."""
+    listed = {MANIFEST} | {f.get("name") for f in earlier.get("files") or ()
+                           if isinstance(f, dict)}
+    parents = {p.as_posix() for name in listed if name for p in Path(name).parents}
+    foreign = []
+    for root, dirs, names in os.walk(folder):
+        rel_root = Path(root).relative_to(folder)
+        for d in list(dirs):
+            rel = (rel_root / d).as_posix()
+            if rel not in parents:
+                foreign.append(rel + "/")
+                dirs.remove(d)
+        foreign += [(rel_root / n).as_posix() for n in names
+                    if (rel_root / n).as_posix() not in listed]
+    return sorted(foreign)
+
+
 # ----------------------------------------------------------------------------- signals
 
 @contextlib.contextmanager
@@ -365,11 +384,16 @@ class OutputDir:
     Parameters
     ----------
     out : str or os.PathLike
-        The output folder. It may be absent, empty, or an earlier ehf output (a folder
-        whose ``run.json`` has ``"tool": "ehf"``); anything else is refused.
+        The output folder. It may be absent, empty, or an earlier ehf output: a folder
+        whose ``run.json`` has ``"tool": "ehf"`` and that holds nothing but the files that
+        manifest lists (a file put there since, the user's, is never deleted: the folder
+        is refused, naming it). Anything else is refused.
     force : bool
         Replace ``out`` whatever it is (a file, a folder of other files): its old content
-        is deleted.
+        is deleted, except ``keep``'s.
+    keep : iterable of path, optional
+        Files the run reads (its input record): ``out`` is refused, even with ``force``,
+        if replacing it would delete one of them.
 
     Raises
     ------
@@ -384,9 +408,10 @@ class OutputDir:
     becomes an :class:`OutputError` naming the path and the OS message.
     """
 
-    def __init__(self, out, force=False):
+    def __init__(self, out, force=False, keep=()):
         self.out = Path(out)
         self.force = bool(force)
+        self.keep = [Path(os.path.realpath(k)) for k in keep]
         self.written = []
         self._target = Path(os.path.realpath(self.out))  # a symlinked out keeps its link
         self._tmp = None
@@ -413,10 +438,23 @@ class OutputDir:
             except OSError as exc:
                 raise OutputError(f"cannot write output folder {out}: cannot read it: "
                                   f"{_os_message(exc)}") from exc
-            if not empty and read_manifest(target) is None:
+            earlier = None if empty else read_manifest(target)
+            if not empty and earlier is None:
                 raise OutputError(f"cannot write output folder {out}: it is a non-empty folder "
                                   f"that is not an earlier ehf output (no {MANIFEST} with "
                                   f'"tool": "{TOOL}"; use another --out, or force)')
+            if earlier is not None:
+                foreign = _not_written_by(target, earlier)
+                if foreign:
+                    shown = ", ".join(foreign[:3]) + (f" and {len(foreign) - 3} more"
+                                                      if len(foreign) > 3 else "")
+                    raise OutputError(f"cannot replace output folder {out}: it holds files "
+                                      f"the earlier run did not write ({shown}); move them, "
+                                      f"or use another --out")
+        inside = [k for k in self.keep if target == k or target in k.parents]
+        if inside and os.path.lexists(target):
+            raise OutputError(f"cannot replace output folder {out}: it holds {inside[0]}, "
+                              f"which this run reads; use another --out")
         ancestor = target.parent
         while not os.path.lexists(ancestor) and ancestor != ancestor.parent:
             ancestor = ancestor.parent
@@ -595,16 +633,17 @@ class OutputDir:
         self._made = []
 
 
-def output_dir(out, force=False):
+def output_dir(out, force=False, keep=()):
     """An :class:`OutputDir` for ``out``: ``with output_dir("out") as o: ...``.
 
     Parameters
     ----------
     out : str or os.PathLike
     force : bool
+    keep : iterable of path
 
     Returns
     -------
     OutputDir
     """
-    return OutputDir(out, force=force)
+    return OutputDir(out, force=force, keep=keep)
