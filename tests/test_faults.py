@@ -357,6 +357,26 @@ def test_a_1000s_gap_is_bridged_and_reported(capsys, tmp_path):
     assert_clean(out)
 
 
+def test_a_clock_jump_longer_than_a_run_bridges_is_refused_at_once(capsys, tmp_path, clean_frame):
+    """Issue 22, case 2: an epoch jump after the first row (1.7e9 s) would be bridged in
+    3.4e9 sub-steps, about 32 hours. It is refused in one line naming the rows, before any
+    filtering; a gap just under the limit is bridged."""
+    from ehf import data as d
+    from ehf.runs import pipeline
+    frame = clean_frame.copy()
+    frame.loc[1:, "t"] += 1.7e9
+    rec = save(frame, tmp_path / "epoch.csv")
+    start = time.monotonic()
+    rc, _, err = run(capsys, "compare", rec, "--out", tmp_path / "out", "--no-figures",
+                     "--quiet")
+    assert_error_line(rc, err, r"gap of 1\.7e\+09 s between rows 0 and 1", r"split")
+    assert time.monotonic() - start < 30 and not (tmp_path / "out").exists()
+    t = 0.5 * np.arange(40)
+    t[20:] += 0.99 * d.MAX_GAP
+    record = clean_frame.iloc[:40].assign(t=t)
+    assert pipeline.arrays(d.validate(record)).substeps[19] > 1e5    # bridged, not refused
+
+
 @pytest.mark.parametrize("gap", [1000.0, 3600.0], ids=["gap-1000s", "gap-3600s"])
 def test_after_a_gap_the_ekf_P_tells_the_truth(gap):
     """The issue's target: over the 600 s after a 1000 s gap, the EKF's MSE / mean P is at
@@ -645,6 +665,48 @@ def test_sigint_while_writing_leaves_old_or_new_whole(tmp_path, clean, long_reco
         assert manifest["record"]["sha256"] == \
             hashlib.sha256(Path(long_record).read_bytes()).hexdigest()
         assert any(f["name"].endswith(".png") for f in manifest["files"])
+
+
+def test_an_interrupted_compare_stops_its_filters_between_chunks(monkeypatch):
+    """Issue 22, case 2: Ctrl-C in compare (here a KeyboardInterrupt while it waits) tells
+    every filter to stop; each stops at its next chunk, which holds at most CHUNK sub-steps
+    (a bridged gap's sub-steps count), instead of running to its end on a pool thread."""
+    import threading
+    from ehf.core import loop
+    from ehf.runs import pipeline
+    substeps = np.ones(10_000, dtype=np.int64)
+    substeps[[5, 6000]] = [100_000, 3000]
+    cut = [(s.start, s.stop) for s in loop.chunks(10_000, substeps=substeps)]
+    assert cut[0] == (0, 5) and (5, 6) in cut and cut[-1][1] == 10_000
+    assert all(substeps[a:b].sum() <= loop.CHUNK or b - a == 1 for a, b in cut)
+    stop, seen = threading.Event(), []
+    report = pipeline._reporter(lambda *a: seen.append(a), "ekf", stop)
+    report(0, 10)
+    stop.set()
+    with pytest.raises(KeyboardInterrupt, match="ekf stopped at step 4 of 10"):
+        report(4, 10)
+    assert seen == [("ekf", 0, 10)]
+    # compare sets the event when interrupted, and waits for the filters to stop
+    started, stopped = threading.Event(), []
+    def runner(a, name, options, engine):
+        def run(progress):
+            started.set()
+            try:
+                while True:
+                    progress(0, 1)
+                    time.sleep(0.001)
+            except KeyboardInterrupt:
+                stopped.append(name)
+                raise
+        return run
+    def interrupted_wait(runs):
+        started.wait(10)
+        raise KeyboardInterrupt
+    monkeypatch.setattr(pipeline, "runner", runner)
+    monkeypatch.setattr(pipeline, "wait", interrupted_wait)
+    with pytest.raises(KeyboardInterrupt):
+        pipeline.compare(data.load(data.shipped()), ("ekf",))
+    assert stopped == ["ekf"]
 
 
 # ----------------------------------------------------------------------------- 7. file and input mistakes

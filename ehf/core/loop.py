@@ -15,6 +15,8 @@ Nothing here imports numba.
 
 from __future__ import annotations
 
+import numpy as np
+
 from ehf.core.recursion import FilterError
 
 #: Steps per compiled call: bounds the time between progress reports.
@@ -59,15 +61,30 @@ def drive(N, substeps, out, first, rest, progress=None):
         progress(N, N)
 
 
-def chunks(N, progress=None):
-    """Consecutive slices of at most :data:`CHUNK` of ``N`` steps, with ``progress(k, N)``
-    before each and at the end: how the compiled loops of :mod:`ehf.filters.fast`,
-    :mod:`ehf.filters.ukf` and :mod:`ehf.filters.mekf` are driven (a generator, so that the
-    compiled loop is called straight from the engine's ``run``)."""
-    for start in range(0, N, CHUNK):
+def chunks(N, progress=None, substeps=None):
+    """Consecutive slices of the ``N`` steps, each of at most :data:`CHUNK` sub-steps
+    (``substeps``, default one per step; a single step may exceed it), with
+    ``progress(k, N)`` before each and at the end: how the compiled loops of
+    :mod:`ehf.filters.fast`, :mod:`ehf.filters.ukf` and :mod:`ehf.filters.mekf` are driven
+    (a generator, so that the compiled loop is called straight from the engine's ``run``).
+
+    Counting sub-steps, not steps, bounds the time between two calls of ``progress``
+    across bridged gaps too: a caller that stops a run from ``progress`` (by raising in it,
+    as :func:`ehf.runs.pipeline.compare` does on Ctrl-C) is heard within one chunk.
+    """
+    done = np.zeros(1, dtype=np.int64) if substeps is None else \
+        np.concatenate(([0], np.cumsum(substeps, dtype=np.int64)))
+    start = 0
+    while start < N:
         if progress is not None:
             progress(start, N)
-        yield slice(start, min(N, start + CHUNK))
+        if substeps is None:
+            end = min(N, start + CHUNK)
+        else:
+            end = int(np.searchsorted(done, done[start] + CHUNK, side="right")) - 1
+            end = min(N, max(end, start + 1))
+        yield slice(start, end)
+        start = end
     if progress is not None:
         progress(N, N)
 

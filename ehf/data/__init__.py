@@ -103,6 +103,12 @@ SUN_TURN_PAIR = 0.02
 SUN_STILL = 1e-3
 #: A sample interval longer than GAP_FACTOR x the median interval is a gap (time_report).
 GAP_FACTOR = 5.0
+#: The longest gap a run bridges, in s: a day. Each gap is bridged in sub-steps no longer
+#: than the median interval (ehf.runs.pipeline.arrays), in one step of the compiled loop,
+#: which Ctrl-C cannot interrupt: a day at 0.5 s is about 0.2-0.5 s of filtering. A longer
+#: one (a jump of the clock, an epoch offset: 1.7e9 s would be 32 hours) is refused,
+#: naming the rows; split the record there.
+MAX_GAP = 86400.0
 #: Fewer samples than this cannot be scored (the scored window is the second half).
 MIN_SAMPLES = 20
 

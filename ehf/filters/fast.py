@@ -386,7 +386,7 @@ def run(model, parameters, state, Y, U, S, DT, q_scale=None, substeps=None, gap_
     p = parameters
     variant, W = variant_code(model), weights(p, Q_gap)
 
-    for sl in loop.chunks(N, progress):
+    for sl in loop.chunks(N, progress, NSUB):
         _record_loop(variant, Inputs(Y[sl], U[sl], S[sl], DT[sl], QS[sl], NSUB[sl], GQ[sl]), W,
                      p.config, x, P, Pbar, lam, state.k + sl.start,
                      Outputs(*(getattr(out, f)[sl] for f in Outputs._fields)), info)

@@ -417,7 +417,7 @@ def run(parameters, state, ys, us, dts, ss, omega0=OMEGA0, q_scale=None, substep
         W = fast.weights(parameters, Q_gap)
         Y, U, DT, S = (np.ascontiguousarray(a) for a in (ys, us, dts, ss))
 
-        for sl in record_loop.chunks(N, progress):
+        for sl in record_loop.chunks(N, progress, substeps):
             compiled(fast.Inputs(Y[sl], U[sl], S[sl], DT[sl], q_scale[sl], substeps[sl],
                                  gap_q[sl]), W, float(parameters.gate), float(omega0), q, b, P,
                      fast.Outputs(*(getattr(out, f)[sl] for f in fast.Outputs._fields)), info)

@@ -607,7 +607,7 @@ def _run_compiled(model, parameters, weights, state, ys, f_args, h_args, plan, o
     variant, W = fast.variant_code(model), fast.weights(parameters, Q_gap)
     sigma = (weights.Wm, weights.Wc, weights.c)
 
-    for sl in record_loop.chunks(N, progress):
+    for sl in record_loop.chunks(N, progress, substeps):
         loop(variant, fast.Inputs(ys[sl], U[sl], S[sl], DT[sl], q_scale[sl], substeps[sl],
                                   gap_q[sl]), W, float(parameters.gate), sigma, x, P,
              fast.Outputs(*(getattr(out, f)[sl] for f in fast.Outputs._fields)), info)

@@ -10,8 +10,9 @@ with :mod:`ehf.runs.metrics`.
 from __future__ import annotations
 
 import os
+import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 from functools import partial
 from dataclasses import dataclass
 
@@ -24,8 +25,7 @@ from ehf.models.cbers2 import tuning
 from ehf.runs import metrics, scoring
 from ehf.models.cbers2 import GYRO, MEASUREMENTS, STATE, SUN
 from ehf.runs.options import ENGINE, GAMMA_MAX, Options, resolve_engine
-from ehf.runs.scoring import (MC_COLUMNS, energy, energy_denominator, energy_ratio,
-                              stop_message)
+from ehf.runs.scoring import energy, energy_denominator, stop_message
 from ehf.core.recursion import FilterError
 
 ESTIMATE_COLUMNS = (("t", "filter") + STATE + tuple(f"P_{s}" for s in STATE) + ("feasible",))
@@ -74,13 +74,21 @@ def arrays(record, gap_factor=data.GAP_FACTOR):
     Step k propagates over ``t[k+1] - t[k]``, its own interval; the last step reuses the
     previous one. An interval longer than ``gap_factor`` times the median (a gap,
     :func:`ehf.data.time_report`) is bridged in equal sub-steps no longer than the median,
-    holding the gyro output (the schema's gyro is the mean rate over the interval).
+    holding the gyro output (the schema's gyro is the mean rate over the interval). A gap
+    longer than :data:`ehf.data.MAX_GAP` is refused (a ValueError naming its rows).
     """
     t = record["t"].to_numpy(dtype=float)
     intervals = np.diff(t)
     intervals = np.append(intervals, intervals[-1] if intervals.size else 1.0)
     report = data.time_report(t, gap_factor)
     nominal = report.median_dt if np.isfinite(report.median_dt) else float(intervals[0])
+    too_long = np.flatnonzero(intervals[:-1] > data.MAX_GAP) if len(t) > 1 else []
+    if len(too_long):
+        k = int(too_long[0])
+        raise ValueError(f"the record has a gap of {intervals[k]:.6g} s between rows {k} and "
+                         f"{k + 1} (t = {t[k]:.10g} s and {t[k + 1]:.10g} s), longer than the "
+                         f"{data.MAX_GAP:.0f} s a run bridges: check the time column (a jump "
+                         f"of the clock?) or split the record there")
     substeps = np.ones(len(t), dtype=np.int64)
     long = intervals > gap_factor * nominal
     substeps[long] = np.ceil(intervals[long] / nominal).astype(np.int64)
@@ -233,9 +241,17 @@ def compare(record, filters=registry.PAPER, options=Options(), engine=ENGINE, pr
     a = arrays(record)
     engine = resolve_engine(engine)
     options = resolve_gamma(a, filters, options, engine)
-    with ThreadPoolExecutor(workers_for(len(filters), engine, workers)) as pool:
-        runs = [pool.submit(runner(a, name, options, engine), progress=_reporter(progress, name))
-                for name in filters]
+    stop = threading.Event()
+    pool = ThreadPoolExecutor(workers_for(len(filters), engine, workers))
+    try:
+        runs = [pool.submit(runner(a, name, options, engine),
+                            progress=_reporter(progress, name, stop)) for name in filters]
+        wait(runs)
+    except BaseException:               # Ctrl-C: every filter stops at its next chunk
+        stop.set()
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
     disturbance = energy(a, options, engine)
     denominator = energy_denominator(disturbance)          # shared by every filter
     results, frames, rows = {}, [], []
@@ -263,9 +279,19 @@ def compare(record, filters=registry.PAPER, options=Options(), engine=ENGINE, pr
     return pd.concat(frames, ignore_index=True), pd.concat(rows, ignore_index=True), results
 
 
-def _reporter(progress, name):
-    """``progress(name, k, N)`` as the ``progress(k, N)`` of one filter's run, or None."""
-    return None if progress is None else (lambda k, n: progress(name, k, n))
+def _reporter(progress, name, stop):
+    """The ``progress(k, N)`` of one filter's run: ``progress(name, k, N)`` (if given), and a
+    :class:`Stopped` once ``stop`` is set (the engines call it between chunks)."""
+    def report(k, n):
+        if stop.is_set():
+            raise Stopped(f"{name} stopped at step {k} of {n}: interrupted")
+        if progress is not None:
+            progress(name, k, n)
+    return report
+
+
+class Stopped(KeyboardInterrupt):
+    """A filter's run stopped because the caller was interrupted (:func:`compare`)."""
 
 
 def score_record(a, filters, options, engine, catch=False):
@@ -288,7 +314,7 @@ def score_record(a, filters, options, engine, catch=False):
     Returns
     -------
     list of dict
-        One per filter and state (:func:`ehf.runs.scoring.mc_rows`): :data:`MC_COLUMNS`,
+        One per filter and state (:func:`ehf.runs.scoring.mc_rows`): :data:`ehf.runs.scoring.MC_COLUMNS`,
         ``status`` (``"ok"``, ``"diverged"``: a :class:`~ehf.core.recursion.FilterError`
         stopped it, or ``"failed"``), ``error`` and ``kernel_s``. Scores are NaN where the
         filter did not finish.
