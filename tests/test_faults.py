@@ -709,6 +709,17 @@ def test_an_interrupted_compare_stops_its_filters_between_chunks(monkeypatch):
     assert stopped == ["ekf"]
 
 
+def test_gamma_max_when_the_filter_fails_even_at_gamma_zero_is_one_line(capsys, tmp_path,
+                                                                        clean_frame):
+    """Issue 22, case 12: time in microseconds makes Eq. 15 fail at gamma = 0; --gamma max
+    said so with a traceback ending in FilterError."""
+    frame = clean_frame.assign(t=clean_frame["t"] * 1e6)
+    rec = save(frame, tmp_path / "microseconds.csv")
+    rc, _, err = run(capsys, "compare", rec, "--gamma", "max", "--out", tmp_path / "out",
+                     "--no-figures", "--quiet")
+    assert_error_line(rc, err, r"no gamma limit", r"fails even at gamma = 0", r"Eq\. 15")
+
+
 # ----------------------------------------------------------------------------- 7. file and input mistakes
 
 def _gzip_named_csv(tmp_path, clean):
@@ -887,6 +898,33 @@ def test_compare_api_refuses_a_non_frame_clearly(record):
         ehf.runs.pipeline.compare(record)
     assert isinstance(exc.value, ValueError)
     assert not isinstance(exc.value, AttributeError)
+
+
+def test_a_boolean_column_is_refused_and_options_may_be_a_mapping(clean_frame):
+    """Issue 22, case 9: a boolean gyro column was read as 0/1 deg/s (a final roll of 86.6
+    deg); options given as a dict failed deep inside with an AttributeError."""
+    with pytest.raises(data.RecordError, match=r"column 'gx' holds booleans"):
+        ehf.run(clean_frame.assign(gx=clean_frame["gx"] > 0), "ekf")
+    mixed = clean_frame.assign(gx=clean_frame["gx"].astype(object))
+    mixed.loc[3, "gx"] = True
+    with pytest.raises(data.RecordError, match=r"column 'gx' holds booleans"):
+        ehf.run(mixed, "ekf")
+    short = clean_frame.iloc[:200]
+    by_dict = ehf.run(short, "ehf", {"gamma": 1e-3})
+    pd.testing.assert_frame_equal(by_dict, ehf.run(short, "ehf", ehf.Options(gamma=1e-3)))
+    with pytest.raises(ValueError, match="gamma"):
+        ehf.run(short, "ehf", {"gamma": -1.0})
+    with pytest.raises(TypeError, match="Options"):
+        ehf.run(short, "ehf", [("gamma", 1e-3)])
+
+
+def test_a_store_marker_that_is_not_an_object_is_refused_in_words(tmp_path):
+    """Issue 22, case 13: ``echo null > s/ehf-store.json`` gave an AttributeError."""
+    from ehf.studies.store import Store, StoreError
+    for text in ("null", "[1, 2]", '"ehf"'):
+        (tmp_path / "ehf-store.json").write_text(text)
+        with pytest.raises(StoreError, match="not a store marker"):
+            Store(tmp_path)
 
 
 def test_a_stopped_filter_with_figures_still_writes_every_figure(capsys, tmp_path, clean):

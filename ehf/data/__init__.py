@@ -205,7 +205,11 @@ def validate(df, source="record", impossible="raise"):
     out = {}
     for c in REQUIRED + tuple(truth):
         raw = df[c]
-        if pd.api.types.is_numeric_dtype(raw) and not pd.api.types.is_bool_dtype(raw):
+        if pd.api.types.is_bool_dtype(raw) or (raw.dtype == object and raw.map(
+                lambda v: isinstance(v, (bool, np.bool_))).any()):
+            raise RecordError(f"{where}: column {c!r} holds booleans (True/False), not "
+                              f"numbers")
+        if pd.api.types.is_numeric_dtype(raw):
             values = raw.to_numpy(dtype=float)
         else:
             num = pd.to_numeric(raw, errors="coerce")

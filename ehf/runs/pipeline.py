@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import threading
+from collections.abc import Mapping
 import time
 from concurrent.futures import ThreadPoolExecutor, wait
 from functools import partial
@@ -82,15 +83,15 @@ def arrays(record, gap_factor=data.GAP_FACTOR):
     intervals = np.append(intervals, intervals[-1] if intervals.size else 1.0)
     report = data.time_report(t, gap_factor)
     nominal = report.median_dt if np.isfinite(report.median_dt) else float(intervals[0])
-    too_long = np.flatnonzero(intervals[:-1] > data.MAX_GAP) if len(t) > 1 else []
+    substeps = np.ones(len(t), dtype=np.int64)
+    long = intervals > gap_factor * nominal
+    too_long = np.flatnonzero(long[:-1] & (intervals[:-1] > data.MAX_GAP))
     if len(too_long):
         k = int(too_long[0])
         raise ValueError(f"the record has a gap of {intervals[k]:.6g} s between rows {k} and "
                          f"{k + 1} (t = {t[k]:.10g} s and {t[k + 1]:.10g} s), longer than the "
                          f"{data.MAX_GAP:.0f} s a run bridges: check the time column (a jump "
                          f"of the clock?) or split the record there")
-    substeps = np.ones(len(t), dtype=np.int64)
-    long = intervals > gap_factor * nominal
     substeps[long] = np.ceil(intervals[long] / nominal).astype(np.int64)
 
     def block(cols):
@@ -177,6 +178,17 @@ def to_frame(t, filter, result):
     return pd.DataFrame(cols, columns=list(ESTIMATE_COLUMNS))
 
 
+def as_options(options):
+    """``options`` as :class:`Options`: an Options, or a mapping of its fields (checked as
+    Options checks them); anything else is a TypeError."""
+    if isinstance(options, Options):
+        return options
+    if isinstance(options, Mapping):
+        return Options(**options)
+    raise TypeError(f"options must be an ehf.Options or a mapping of its fields, got "
+                    f"{type(options).__name__}")
+
+
 def run(record, filter="soehf", options=Options(), engine=ENGINE):
     """Run ``"ekf"``, ``"ehf"`` or ``"soehf"`` on a CBERS-2 record.
 
@@ -185,8 +197,9 @@ def run(record, filter="soehf", options=Options(), engine=ENGINE):
     record : pandas.DataFrame
         A record of the ``ehf.data`` schema (e.g. ``ehf.data.load(ehf.data.shipped())``).
     filter : {"ekf", "ehf", "soehf"}
-    options : Options
-        The paper's parameters unless changed, e.g. ``Options(gamma=1e-3)``.
+    options : Options or mapping
+        The paper's parameters unless changed, e.g. ``Options(gamma=1e-3)`` or
+        ``{"gamma": 1e-3}``.
     engine : {"auto", "numba", "numpy"}
         See :func:`run_arrays`.
 
@@ -196,6 +209,7 @@ def run(record, filter="soehf", options=Options(), engine=ENGINE):
         Columns ``t, filter, phi, theta, psi, eps_x, eps_y, eps_z`` (deg, deg/h), the
         diagonal of P as ``P_phi ... P_eps_z`` and ``feasible`` (Eq. 15 held).
     """
+    options = as_options(options)
     record = data.validate(record, source="record")
     a = arrays(record)
     engine = resolve_engine(engine)
@@ -235,6 +249,7 @@ def compare(record, filters=registry.PAPER, options=Options(), engine=ENGINE, pr
         ``filter -> RunResult`` (only the steps before the stop, for a filter that stopped).
     """
     filters = registry.check(filters)
+    options = as_options(options)
     record = data.validate(record, source="record")
     t = record["t"].to_numpy(dtype=float)
     w = metrics.converged_window(t)
@@ -384,8 +399,8 @@ def gamma_limit(record, filter="ehf", options=Options(), rtol=0.01, engine=ENGIN
     assumes the feasible gammas form an interval ``[0, limit)``, as they did in every case
     tried. Each probe is one run of the filter (about 0.1 s on the compiled engine).
     """
-    return limit_on_arrays(arrays(data.validate(record, source="record")), filter, options,
-                           rtol, engine)
+    return limit_on_arrays(arrays(data.validate(record, source="record")), filter,
+                           as_options(options), rtol, engine)
 
 
 def limit_on_arrays(a, filter="ehf", options=Options(), rtol=0.01, engine=ENGINE):
@@ -405,7 +420,10 @@ def limit_on_arrays(a, filter="ehf", options=Options(), rtol=0.01, engine=ENGINE
             return False
 
     # A first bracket from the per-step limits of a run at a negligible gamma.
-    probe = run_arrays(a, filter, options.replace(gamma=0.0, infeasible="raise"), engine)
+    try:
+        probe = run_arrays(a, filter, options.replace(gamma=0.0, infeasible="raise"), engine)
+    except FilterError as exc:
+        raise ValueError(f"no gamma limit: {filter} fails even at gamma = 0 ({exc})") from None
     hi = float(np.min(probe.gamma_max))
     if not np.isfinite(hi):
         return float("inf")

@@ -91,9 +91,13 @@ class Store:
         names = [p.name for p in self.path.iterdir()] if self.path.is_dir() else []
         if marker.exists():
             try:
-                found = json.loads(marker.read_text()).get("format")
+                content = json.loads(marker.read_text())
             except (OSError, ValueError) as exc:
                 raise StoreError(f"{marker}: unreadable ({exc})") from None
+            if not isinstance(content, dict):
+                raise StoreError(f"{marker}: not a store marker (a JSON object with its "
+                                 f"format), but {json.dumps(content)[:40]}")
+            found = content.get("format")
             if found != FORMAT:
                 raise StoreError(f"{self.path}: a store of format {found!r}, not {FORMAT!r}")
         elif (self.path.exists() and not self.path.is_dir()) or any(
