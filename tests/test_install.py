@@ -92,11 +92,13 @@ def test_without_a_writable_cache_the_compiled_engine_runs_uncached_with_a_notic
     env.pop("NUMBA_CACHE_DIR", None)
     code = ("import ehf.filters.fast as f; from ehf.runs import pipeline; from ehf.models.cbers2 import simulate; "
             "r = pipeline.run_arrays(pipeline.arrays(simulate.simulate(duration=30.0)), 'ekf', "
-            "engine='numba'); print('cache', f.CACHE_DIR, r.x.shape)")
+            "engine='numba'); print('cache', f.CACHE_DIR, r.x.shape, f.COMPILE_SECONDS)")
     out = run([sys.executable, "-c", code], cwd=tmp_path, env=env)
-    assert out.stdout.strip() == "cache None (61, 6)"
+    *words, seconds = out.stdout.split()
+    assert " ".join(words) == "cache None (61, 6)"
     assert out.stderr.strip() == ("ehf: note: no writable cache directory (set EHF_CACHE_DIR); "
-                                  "the compiled filters compile in every process (about 25 s)")
+                                  f"the compiled filters compile in every process (about "
+                                  f"{seconds} s)")
 
 
 def test_python_m_ehf_names_itself_in_its_usage(tmp_path):

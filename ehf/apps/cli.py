@@ -258,7 +258,8 @@ def _compile_notice(engine, progress):
         return
     from ehf.filters import fast
     if not fast.compiled_before():
-        progress.say("compiling the filters for this machine (first use only, about 25 s)")
+        progress.say(f"compiling the filters for this machine (first use only, about "
+                     f"{fast.COMPILE_SECONDS} s)")
 
 
 def compare(args):

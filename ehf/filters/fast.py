@@ -168,13 +168,17 @@ def compiled_before():
     return CACHE_DIR is not None and any(CACHE_DIR.rglob("fast._record_loop-*.nbi"))
 
 
+#: About how long the first compile of the EKF / EHF / SOEHF loop takes, in s, as the notices
+#: say (27.5-30.6 s measured on the 2-core machine on 2026-12-17, numba 0.68).
+COMPILE_SECONDS = 30
+
 CACHE_DIR = cache_dir()
 if CACHE_DIR is not None:
     _mark_used(CACHE_DIR)
     prune_stale(CACHE_DIR.parent, keep=[CACHE_DIR])
 if CACHE_DIR is None:
     print("ehf: note: no writable cache directory (set EHF_CACHE_DIR); the compiled filters "
-          "compile in every process (about 25 s)", file=sys.stderr)
+          f"compile in every process (about {COMPILE_SECONDS} s)", file=sys.stderr)
 
 
 def _jit(fn, nrt=True):

@@ -1,21 +1,22 @@
 """Orchestration: a record and :class:`~ehf.runs.options.Options` in, estimates and metrics out.
 
 A record (a frame of the :mod:`ehf.data` schema) becomes the arrays the filters take
-(:func:`arrays`); each filter runs on them with the chosen engine (:func:`run_arrays`):
-the compiled loop of :mod:`ehf.filters.fast` or the reference driver of :mod:`ehf.filters`, both
-on the same :mod:`ehf.core.recursion`. :func:`compare` runs several filters and scores them
-with :mod:`ehf.runs.metrics`.
+(:func:`arrays`); each filter runs on them with the chosen engine (:func:`runner`,
+:func:`run_arrays`): the compiled loop of :mod:`ehf.filters.fast` or the reference driver of
+:mod:`ehf.filters`, both on the same :mod:`ehf.core.recursion`. :func:`compare` runs several
+filters and scores them (:mod:`ehf.runs.scoring`), as :func:`score_record` does for the
+studies.
 """
 
 from __future__ import annotations
 
 import os
 import threading
-from collections.abc import Mapping
 import time
+from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor, wait
-from functools import partial
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 import pandas as pd
