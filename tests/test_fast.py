@@ -44,11 +44,24 @@ def assert_same(ref, fa, steps=slice(None), tol=1e-10):
     assert np.array_equal(ref.feasible[steps], fa.feasible[steps])
 
 
-@pytest.mark.parametrize("filter", [f.name for f in registry.FILTERS if f.family == "extended"])
-@pytest.mark.parametrize("options", [Options(S_bar="si"), Options(gamma=1e-3),
-                                     Options(G="I", gamma=1e-3),
-                                     Options(gamma=1e-3, S_bar=(1, 1, 1, 0.5, 0.5, 0.5))],
-                         ids=["si", "gamma=1e-3", "G=I", "diagonal S_bar"])
+def _quick_or_slow(cases, quick):
+    """``cases`` as pytest params, all but those whose id is in ``quick`` marked slow: each
+    case runs the reference engine over a whole record (5-13 s), so the quick subset
+    (``-m "not slow"``) keeps one per kind and the whole suite runs them all."""
+    return [pytest.param(*values, id=case_id,
+                         marks=() if case_id in quick else pytest.mark.slow)
+            for case_id, values in cases]
+
+
+EXTENDED = [f.name for f in registry.FILTERS if f.family == "extended"]
+WHOLE_RECORD = [(f"{name}-{f}", (f, options)) for name, options in (
+    ("si", Options(S_bar="si")), ("gamma=1e-3", Options(gamma=1e-3)),
+    ("G=I", Options(G="I", gamma=1e-3)),
+    ("diagonal S_bar", Options(gamma=1e-3, S_bar=(1, 1, 1, 0.5, 0.5, 0.5)))) for f in EXTENDED]
+
+
+@pytest.mark.parametrize("filter,options", _quick_or_slow(
+    WHOLE_RECORD, quick={"gamma=1e-3-ekf", "gamma=1e-3-soehf", "si-aehf"}))
 def test_fast_equals_reference_over_the_whole_shipped_record(default, filter, options):
     ref = run_arrays(default, filter, options, engine="numpy")
     fa = run_arrays(default, filter, options, engine="numba")
@@ -87,7 +100,8 @@ def test_bounded_gamma_branch_agrees_while_the_problem_is_well_conditioned(defau
     assert_same(ref, fa, window, tol=1e-12 * growth)
 
 
-@pytest.mark.parametrize("filter", registry.HINF)
+@pytest.mark.parametrize("filter", _quick_or_slow([(f, (f,)) for f in registry.HINF],
+                                                  quick={"soehf"}))
 def test_the_default_guard_at_the_paper_gamma_agrees_over_the_whole_record(default, filter):
     """The guard keeps P bounded, so the engines agree to rounding over the whole record,
     where the bound policy parts them after a few dozen steps."""
