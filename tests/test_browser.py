@@ -10,9 +10,10 @@ go to ``test-artifacts/``. Servers are stopped in the fixtures' teardown, also w
 fails; a server that does not come up within ``STARTUP_SECONDS`` fails the test with its
 log, and an error in a notebook cell fails it at once with the error's text.
 
-Needs Debian's ``chromium`` (``/usr/bin/chromium``) and the ``playwright`` package;
-nothing is downloaded at test time. Without them the test is skipped with the reason,
-unless ``EHF_REQUIRE_BROWSER=1`` (set by ``.ci/run``), which turns the skip into a failure.
+The tests that drive a browser need Debian's ``chromium`` (``/usr/bin/chromium``) and the
+``playwright`` package; nothing is downloaded at test time. Without them those tests are
+skipped with the reason, unless ``EHF_REQUIRE_BROWSER=1`` (set by ``.ci/run``), which turns
+the skip into a failure. The servers' own checks need no browser and always run.
 """
 
 import contextlib
@@ -31,7 +32,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 ARTIFACTS = ROOT / "test-artifacts"
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+CHROMIUM = os.environ.get("EHF_CHROMIUM") or shutil.which("chromium") or "/usr/bin/chromium"
 STARTUP_SECONDS = 90
 RUN_SECONDS = int(os.environ.get("EHF_BROWSER_RUN_SECONDS", 240))         # first run of the notebook's cells, the kernel's numba cache included
 UPDATE_SECONDS = 60        # one slider move: re-run and redraw
@@ -47,12 +48,11 @@ def _missing():
     return None
 
 
-if _missing():
-    if os.environ.get("EHF_REQUIRE_BROWSER") == "1":
-        raise RuntimeError(f"EHF_REQUIRE_BROWSER=1 but {_missing()}")
-    pytest.skip(_missing(), allow_module_level=True)
-
-from playwright.sync_api import sync_playwright  # noqa: E402
+#: The tests that drive a browser: skipped, with the reason, where Chromium or playwright is
+#: missing, unless EHF_REQUIRE_BROWSER=1 (then they fail, in _page). The others here (the
+#: servers' own checks) need neither and always run.
+needs_browser = pytest.mark.skipif(bool(_missing()) and os.environ.get("EHF_REQUIRE_BROWSER") != "1",
+                                   reason=str(_missing()))
 
 
 def _free_port():
@@ -260,6 +260,10 @@ def _wait_for_explorer(page):
 def _page(name, height):
     """A page in Debian's Chromium, headless, with no connection off the machine; a
     full-page screenshot ``test-artifacts/<name>-failure-*.png`` if the test fails."""
+    missing = _missing()
+    if missing:
+        pytest.fail(f"EHF_REQUIRE_BROWSER=1 but {missing}")
+    from playwright.sync_api import sync_playwright
     with sync_playwright() as p:
         browser = p.chromium.launch(
             executable_path=CHROMIUM, headless=True,
@@ -277,6 +281,7 @@ def _page(name, height):
             browser.close()
 
 
+@needs_browser
 def test_explorer_sliders_redraw_in_jupyterlab(lab):
     url, token = lab
     ARTIFACTS.mkdir(exist_ok=True)
@@ -358,6 +363,7 @@ def test_served_explorer_needs_its_token(served):
         assert "/login" in r.url
 
 
+@needs_browser
 def test_served_explorer_sliders_redraw(served):
     """The page ``ehf explore`` serves, without JupyterLab: move γ, see both change."""
     base, token = served
