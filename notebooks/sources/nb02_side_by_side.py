@@ -149,13 +149,17 @@ mean_P = metrics.pivot(index="filter", columns="state", values="mean_P")
 for f in ("ehf", "soehf"):
     print(f"{f.upper()} mean bias P / the EKF's:", ", ".join(
         f"{b} {mean_P.loc[f, b] / mean_P.loc['ekf', b]:.3g}" for b in ("eps_x", "eps_y", "eps_z")))
-metrics.pivot(index="filter", columns="state", values="mse_over_P").reindex(
-    index=["ekf", "ehf", "soehf"], columns=list(STATE)).map(lambda v: float(f"{v:.3g}"))
+ratio = metrics.pivot(index="filter", columns="state", values="mse_over_P").reindex(
+    index=["ekf", "ehf", "soehf"], columns=list(STATE))
+hinf, ekf_bias = ratio.loc[["ehf", "soehf"]], ratio.loc["ekf", ["eps_x", "eps_y", "eps_z"]]
+print(f"H-infinity rows: {hinf.min().min():.2g} to {hinf.max().max():.2g}; "
+      f"the EKF's bias entries: {ekf_bias.min():.2g} to {ekf_bias.max():.2g}")
+ratio.map(lambda v: float(f"{v:.3g}"))
 """),
     md(r"""
-**How to read this table.** The H∞ rows are near 0.7 in every state, nearer 1 than the EKF's bias entries. That does not make their P the
-better description. Their errors and their P are both inflated, by similar factors (the P factors above; the RMSE table above for the
-errors), and a ratio near 1 says only that the two grew together. The EKF's bias entries, from 0.27 to 2.4, are one record's luck: a gyro
+**How to read this table.** The H∞ rows lie in the narrow range printed above it, nearer 1 than the EKF's bias entries. That does not
+make their P the better description. Their errors and their P are both inflated, by similar factors (the P factors above; the RMSE table above for the
+errors), and a ratio near 1 says only that the two grew together. The EKF's bias entries, spread over the range printed above, are one record's luck: a gyro
 bias error drifts slowly, so one orbit holds few independent samples of it, and over 30 records (notebook 4, section 4) the EKF's
 median ratios are near 1. What one record can show is the size of P, and the H∞ filters' is not small.
 """),
@@ -254,6 +258,6 @@ pd.DataFrame(rows).T.map(lambda v: float(f"{v:.4g}"))
 - **Printed Eq. 16:** it multiplies the x and z gyro-bias errors several-fold (the table above). Its $-\omega_0\sin\psi$ is the
   wrong roll–yaw coupling, and the filter absorbs the mismatch into the biases and the yaw.
 - **Printed Eq. 17:** it degrades them too, because the pitch is never exactly zero. Notebook 1 prints how far one degree of pitch
-  moves the printed DSS angles from the corrected ones: 0.13° for DSS1 and 0.21° for DSS2, several times the DSS noise of 0.05°.
+  moves the printed DSS angles from the corrected ones: several times the DSS noise.
 """),
 ]
