@@ -445,10 +445,10 @@ class Explorer:
             if not np.isfinite(J):
                 promise = ""
             elif row["bound_applies"]:
-                promise = f"; Eq. 6's J = {J:.3g}, below the promised 1/γ = {1 / self.gamma.value:.3g}"
+                promise = f"; Eq. 6's J = {J:.3g}, against the promised bound 1/γ = {1 / self.gamma.value:.3g}"
             else:
                 promise = (f"; Eq. 6's J = {J:.3g}, which no theorem bounds here "
-                           f"({'a nonlinear model' if not linear else 'the condition failed'})")
+                           f"({'a nonlinear model' if not linear else 'not all of its conditions held'})")
             parts.append(f"<b>{LABELS[name]}</b>: Eq. 15 {verdict}; {ran}; {where}{promise}")
         return "<br>".join(parts)
 
