@@ -72,17 +72,15 @@ def chunks(N, progress=None, substeps=None):
     across bridged gaps too: a caller that stops a run from ``progress`` (by raising in it,
     as :func:`ehf.runs.pipeline.compare` does on Ctrl-C) is heard within one chunk.
     """
-    done = np.zeros(1, dtype=np.int64) if substeps is None else \
+    # done[k]: the sub-steps of steps 0 .. k-1
+    done = np.arange(N + 1, dtype=np.int64) if substeps is None else \
         np.concatenate(([0], np.cumsum(substeps, dtype=np.int64)))
     start = 0
     while start < N:
         if progress is not None:
             progress(start, N)
-        if substeps is None:
-            end = min(N, start + CHUNK)
-        else:
-            end = int(np.searchsorted(done, done[start] + CHUNK, side="right")) - 1
-            end = min(N, max(end, start + 1))
+        end = int(np.searchsorted(done, done[start] + CHUNK, side="right")) - 1
+        end = min(N, max(end, start + 1))
         yield slice(start, end)
         start = end
     if progress is not None:
