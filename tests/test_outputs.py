@@ -17,6 +17,7 @@ import pytest
 import ehf
 from ehf.apps import outputs
 from ehf.apps.outputs import OutputDir, OutputError, output_dir, write_csv
+from ehf.data import tables
 
 ROOT = Path(__file__).resolve().parents[1]
 FRAME = pd.DataFrame({"t": [0.0, 0.5, 1.0], "phi": [0.123456789, -1.5, 2.0e-7]})
@@ -215,11 +216,11 @@ def test_disk_full_while_writing_gives_output_error_and_nothing_partial(tmp_path
     out = tmp_path / "out"
     before = previous_run(out)
 
-    def to_csv(self, fh, **kwargs):
+    def write(frame, fh, float_format):
         fh.write(b"t,phi\n0.0,")  # part of the file, then the disk is full
         _enospc()
 
-    monkeypatch.setattr(pd.DataFrame, "to_csv", to_csv)
+    monkeypatch.setattr(tables, "write_csv", write)
     with pytest.raises(OutputError, match=r"estimates\.csv: No space left on device") as info:
         with OutputDir(out) as o:
             write_csv(FRAME, o.path("estimates.csv"))
@@ -254,7 +255,7 @@ def test_write_csv_is_whole_or_absent(tmp_path, monkeypatch):
     assert path.read_bytes() == (tmp_path / "ref.csv").read_bytes()
     assert oct(path.stat().st_mode & 0o777) == oct(0o666 & ~outputs._umask())
     monkeypatch.setattr(outputs, "_write_all", _enospc)
-    monkeypatch.setattr(pd.DataFrame, "to_csv", lambda self, fh, **kw: _enospc())
+    monkeypatch.setattr(tables, "write_csv", lambda frame, fh, float_format: _enospc())
     with pytest.raises(OutputError, match="m.csv: No space left on device"):
         write_csv(FRAME.iloc[:1], path)
     assert path.read_bytes() == (tmp_path / "ref.csv").read_bytes()

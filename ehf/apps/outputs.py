@@ -49,6 +49,7 @@ import threading
 import time
 from pathlib import Path
 
+from ehf.data import tables
 from ehf.data.files import atomic_file, fsync_dir
 
 #: Name of the manifest, written last into every output folder.
@@ -189,7 +190,10 @@ def write_csv(frame, path, float_format=None, *, index=False):
     """
     path = Path(path)
     with _atomic_file(path) as fh:
-        frame.to_csv(fh, index=index, float_format=float_format, encoding="utf-8")
+        if index:
+            frame.to_csv(fh, index=True, float_format=float_format, encoding="utf-8")
+        else:
+            tables.write_csv(frame, fh, float_format)       # pandas' bytes, faster
     return path
 
 
