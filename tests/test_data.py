@@ -195,6 +195,39 @@ def test_loader_rejects_bad_files_naming_file_column_and_line(tmp_path, small, w
     assert str(path) in str(info.value)
 
 
+def test_a_numeric_file_reads_to_the_bits_the_text_path_gives(tmp_path, small):
+    """load parses numbers directly; the text path (kept for files with a cell that is not
+    a number) gives the same bits, so which path read a file never shows."""
+    path = data.save(small, tmp_path / "r.csv")
+    direct = data.load(path)
+    text = pd.read_csv(path, dtype=str, keep_default_na=False, na_values=data.NA_VALUES)
+    via_text = data.validate(text)
+    assert list(direct.columns) == list(via_text.columns)
+    for c in direct.columns:
+        a, b = direct[c].to_numpy(), via_text[c].to_numpy()
+        assert np.array_equal(np.isnan(a), np.isnan(b))
+        assert (a[~np.isnan(a)].view(np.int64) == b[~np.isnan(b)].view(np.int64)).all()
+
+
+def test_a_validated_frame_is_not_checked_twice_but_a_changed_one_is(small, monkeypatch):
+    checked = []
+    real = data._check_possible
+    monkeypatch.setattr(data, "_check_possible", lambda c, *a: checked.append(c) or real(c, *a))
+    frame = data.validate(small)
+    assert "gx" in checked
+    checked.clear()
+    assert data.validate(frame) is frame and checked == []      # the same content: a hash
+    changed = frame.copy()
+    changed.loc[5, "gx"] = 1e9                                   # attrs are copied with it
+    assert changed.attrs[data.VALIDATED] == frame.attrs[data.VALIDATED]
+    with pytest.raises(data.RecordError, match=r"column 'gx', line 7: impossible rate"):
+        data.validate(changed)
+    assert "gx" in checked
+    checked.clear()
+    renamed = frame.rename(columns={"gx": "gy", "gy": "gx"})
+    assert data.validate(renamed) is not renamed and "gx" in checked
+
+
 def test_loader_rejects_dss_angles_in_radians(tmp_path):
     df = sim.simulate(duration=1800.0)
     df["dss2"] = np.deg2rad(df["dss2"])

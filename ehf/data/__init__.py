@@ -58,7 +58,9 @@ Writing: :func:`save` writes ``t`` exactly (``FLOAT_FORMAT`` if that round-trips
 from __future__ import annotations
 
 import bz2
+import contextlib
 import gzip
+import hashlib
 import io
 import lzma
 from dataclasses import dataclass, field
@@ -68,6 +70,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ehf.data import tables
 from ehf.data.files import atomic_file
 from ehf.models.cbers2 import GYRO, MEASUREMENTS, OMEGA0, STATE, SUN, dss_angles
 
@@ -186,6 +189,8 @@ def validate(df, source="record", impossible="raise"):
     if not isinstance(df, pd.DataFrame):
         raise RecordTypeError(f"{where}: record must be a pandas DataFrame, "
                               f"got {type(df).__name__}")
+    if df.attrs.get(VALIDATED) is not None and df.attrs[VALIDATED] == _fingerprint(df):
+        return df                # this very content passed; checking it again finds the same
     carried = df.attrs.get("impossible")
     counts = {c: int(carried.get(c, 0)) if isinstance(carried, dict) else 0
               for c in MEASUREMENTS}
@@ -245,7 +250,28 @@ def validate(df, source="record", impossible="raise"):
     _check_degrees(out, where)
     frame = pd.DataFrame({c: out[c] for c in REQUIRED + tuple(truth)})
     frame.attrs["impossible"] = counts
+    frame.attrs[VALIDATED] = _fingerprint(frame)
     return frame
+
+
+#: The ``attrs`` key under which :func:`validate` leaves the fingerprint of the frame it
+#: returns (:func:`_fingerprint`), so that validating it again (``compare`` after ``load``,
+#: about a second on a day-long record) costs a hash; a frame changed since, in any cell,
+#: column or name, no longer matches and is checked in full.
+VALIDATED = "ehf.validated"
+
+
+def _fingerprint(df):
+    """A digest of a frame's column names, dtypes, shape and every value (None unless every
+    column is float64, as :func:`validate` returns them)."""
+    h = hashlib.blake2b(digest_size=16)
+    h.update(repr((tuple(map(str, df.columns)), df.shape)).encode())
+    for c in df.columns:
+        values = df[c].to_numpy()
+        if values.dtype != np.float64:
+            return None
+        h.update(np.ascontiguousarray(values).view(np.uint8))
+    return h.hexdigest()
 
 
 def _check_possible(c, values, df, where, impossible, counts):
@@ -404,6 +430,10 @@ def _read_text(path):
                           f"CSV") from None
 
 
+#: The cells a record file may leave a value missing with (anything else must be a number).
+NA_VALUES = ["", "nan", "NaN"]
+
+
 def load(path, impossible="raise"):
     """Read a record CSV file and validate it.
 
@@ -433,8 +463,14 @@ def load(path, impossible="raise"):
     path = Path(path)
     text = _read_text(path)
     try:
-        df = pd.read_csv(io.StringIO(text), dtype=str, keep_default_na=False,
-                         na_values=["", "nan", "NaN"])
+        # Parsed as numbers first: ten times faster than as text, and to the same bits (the
+        # same parser). A file with any cell that is not a number is parsed again as text,
+        # so that validate names the cell.
+        df = pd.read_csv(io.StringIO(text), keep_default_na=False, na_values=NA_VALUES)
+        if not all(pd.api.types.is_numeric_dtype(d) and not pd.api.types.is_bool_dtype(d)
+                   for d in df.dtypes):
+            df = pd.read_csv(io.StringIO(text), dtype=str, keep_default_na=False,
+                             na_values=NA_VALUES)
     except pd.errors.EmptyDataError:
         raise RecordError(f"{path}: the record is empty") from None
     except pd.errors.ParserError as exc:
@@ -460,7 +496,9 @@ def format_frame_for_csv(frame):
     """
     out = frame.copy()
     if "t" in out.columns:
-        out["t"] = [_format_time(float(x)) for x in out["t"].to_numpy(dtype=float)]
+        # Each time once: estimates stack the filters, so every time comes once per filter.
+        times, at = np.unique(out["t"].to_numpy(dtype=float), return_inverse=True)
+        out["t"] = np.array([_format_time(x) for x in times.tolist()], dtype=object)[at]
     return out
 
 
@@ -475,10 +513,12 @@ def save(df, path):
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     # Whole or absent, and with the user's umask (files.atomic_file).
-    compression = {".gz": "gzip", ".bz2": "bz2", ".xz": "xz"}.get(path.suffix)
+    compressed = {".gz": lambda fh: gzip.GzipFile(fileobj=fh, mode="wb"),
+                  ".bz2": lambda fh: bz2.BZ2File(fh, "wb"),
+                  ".xz": lambda fh: lzma.LZMAFile(fh, "wb")}.get(path.suffix)
     with atomic_file(path) as fh:
-        format_frame_for_csv(frame).to_csv(fh, index=False, float_format=FLOAT_FORMAT,
-                                           na_rep="", compression=compression)
+        with (compressed(fh) if compressed else contextlib.nullcontext(fh)) as out:
+            tables.write_csv(format_frame_for_csv(frame), out, FLOAT_FORMAT)
     return path
 
 
