@@ -31,6 +31,7 @@ from ehf.runs import pipeline
 from ehf.models.cbers2 import STATE, SYMBOLS, UNITS
 from ehf.runs.metrics import nees_band, nees_blocks, rmse_table
 from ehf.runs.options import ENGINE, Options, S_BAR, resolve_engine
+from ehf.apps import plots
 from ehf.apps.plots import (COLORS, LABELS, STYLES, add_footer, noted_filters, offscale_notes,
                              provenance, reference_filters, robust_range)
 
@@ -52,49 +53,13 @@ ATLAS_RANGE = (3e-7, 1e4)
 
 
 def envelope(x, y, buckets=BUCKETS):
-    """A line's min/max envelope: for each of ``buckets`` equal runs of samples, its
-    smallest and largest value (in time order), so that a drawn peak stays a peak.
-
-    Parameters
-    ----------
-    x, y : ndarray, (N,)
-    buckets : int
-
-    Returns
-    -------
-    x, y : ndarray
-        Unchanged when ``N <= 2 * buckets``; else ``2 * buckets`` points. Buckets whose
-        values are all NaN stay NaN (a gap in the line).
-    """
-    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
-    n = x.size
-    if n <= 2 * buckets:
-        return x, y
-    edges = np.linspace(0, n, buckets + 1).astype(int)
-    width = np.diff(edges).max()
-    idx = np.minimum(edges[:-1, None] + np.arange(width), edges[1:, None] - 1)   # (buckets, width)
-    chunk = y[idx]
-    finite = np.isfinite(chunk)
-    some = finite.any(axis=1)
-    lo_i = np.where(some, np.nanargmin(np.where(finite, chunk, np.inf), axis=1), 0)
-    hi_i = np.where(some, np.nanargmax(np.where(finite, chunk, -np.inf), axis=1), 0)
-    first, second = np.minimum(lo_i, hi_i), np.maximum(lo_i, hi_i)
-    rows = np.arange(buckets)
-    xs = np.column_stack([x[idx[rows, first]], x[idx[rows, second]]]).ravel()
-    ys = np.column_stack([chunk[rows, first], chunk[rows, second]])
-    ys[~some] = np.nan
-    return xs, ys.ravel()
+    """:func:`ehf.apps.plots.envelope` with the explorer's :data:`BUCKETS`."""
+    return plots.envelope(x, y, buckets)
 
 
 def _band(minutes, sig3, buckets=BUCKETS):
-    """A ±3√P band's upper edge, reduced by the bucket maximum (the band never shrinks)."""
-    n = minutes.size
-    if n <= 2 * buckets:
-        return minutes, sig3
-    edges = np.linspace(0, n, buckets + 1).astype(int)
-    top = np.maximum.reduceat(np.where(np.isfinite(sig3), sig3, 0.0), edges[:-1])
-    x = np.column_stack([minutes[edges[:-1]], minutes[edges[1:] - 1]]).ravel()
-    return x, np.repeat(top, 2)
+    """:func:`ehf.apps.plots.band_envelope` with the explorer's :data:`BUCKETS`."""
+    return plots.band_envelope(minutes, sig3, buckets)
 
 
 def sun_windows(record):

@@ -22,6 +22,58 @@ AXES = (("phi", "eps_x", "roll", "x"), ("theta", "eps_y", "pitch", "y"),
 
 #: How far beyond the reference's range a panel's y-limits reach (as a share of it).
 PAD = 0.6
+#: Points per drawn line: a longer one is drawn as a min/max envelope of ``BUCKETS``
+#: buckets (:func:`envelope`), two points each: more than a saved panel's pixel columns
+#: (about 500 at 110 dpi), so the drawn line looks the same, while drawing it costs the
+#: same for an hour's record as for a day's (a day's full lines took 10 s of figures).
+BUCKETS = 600
+
+
+def envelope(x, y, buckets=BUCKETS):
+    """A line's min/max envelope: for each of ``buckets`` equal runs of samples, its
+    smallest and largest value (in time order), so that a drawn peak stays a peak.
+
+    Parameters
+    ----------
+    x, y : ndarray, (N,)
+    buckets : int
+
+    Returns
+    -------
+    x, y : ndarray
+        Unchanged when ``N <= 2 * buckets``; else ``2 * buckets`` points. Buckets whose
+        values are all NaN stay NaN (a gap in the line).
+    """
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    n = x.size
+    if n <= 2 * buckets:
+        return x, y
+    edges = np.linspace(0, n, buckets + 1).astype(int)
+    width = np.diff(edges).max()
+    idx = np.minimum(edges[:-1, None] + np.arange(width), edges[1:, None] - 1)   # (buckets, width)
+    chunk = y[idx]
+    finite = np.isfinite(chunk)
+    some = finite.any(axis=1)
+    lo_i = np.where(some, np.nanargmin(np.where(finite, chunk, np.inf), axis=1), 0)
+    hi_i = np.where(some, np.nanargmax(np.where(finite, chunk, -np.inf), axis=1), 0)
+    first, second = np.minimum(lo_i, hi_i), np.maximum(lo_i, hi_i)
+    rows = np.arange(buckets)
+    xs = np.column_stack([x[idx[rows, first]], x[idx[rows, second]]]).ravel()
+    ys = np.column_stack([chunk[rows, first], chunk[rows, second]])
+    ys[~some] = np.nan
+    return xs, ys.ravel()
+
+
+def band_envelope(minutes, sig3, buckets=BUCKETS):
+    """A ±3√P band's upper edge, reduced by the bucket maximum (the band never shrinks):
+    ``(x, top)``, unchanged when ``N <= 2 * buckets``."""
+    n = minutes.size
+    if n <= 2 * buckets:
+        return minutes, sig3
+    edges = np.linspace(0, n, buckets + 1).astype(int)
+    top = np.maximum.reduceat(np.where(np.isfinite(sig3), sig3, 0.0), edges[:-1])
+    x = np.column_stack([minutes[edges[:-1]], minutes[edges[1:] - 1]]).ravel()
+    return x, np.repeat(top, 2)
 
 
 def _figure(nrows, ncols, **kw):
@@ -126,6 +178,7 @@ def _band(ax, minutes, band, name, filled):
     from matplotlib.patches import Patch
     look = _band_look(name, filled)
     label = f"±3√P {LABELS[name]}"
+    minutes, band = band_envelope(minutes, band)
     if name == filled:
         ax.fill_between(minutes, -band, band, gid=f"band {name}", **look)
         return Patch(label=label, **look)
@@ -150,15 +203,15 @@ def estimates_by_axis(estimates, record=None, axis=0):
     for a, col in zip(ax[0], (angle, bias)):
         scale, curves = [], []
         for name, g in _groups(estimates):
-            a.plot(_minutes(g["t"], t0), g[col], color=COLORS[name], label=LABELS[name],
-                   **STYLES[name])
+            a.plot(*envelope(_minutes(g["t"], t0), g[col]), color=COLORS[name],
+                   label=LABELS[name], **STYLES[name])
             if name in noted:
                 curves.append((name, g[col]))
             if name in reference:
                 scale.append(g[col])
         if has_truth:
-            a.plot(_minutes(record["t"], t0), record[f"{col}_true"], color=COLORS["truth"],
-                   label=LABELS["truth"], **STYLES["truth"])
+            a.plot(*envelope(_minutes(record["t"], t0), record[f"{col}_true"]),
+                   color=COLORS["truth"], label=LABELS["truth"], **STYLES["truth"])
             scale.append(record[f"{col}_true"])
         floor = 0.05 if col == angle else 0.2
         _limit(a, *robust_range(scale, floor), UNITS[col], curves)
@@ -175,7 +228,7 @@ def P_diagonal(estimates, states=("phi", "theta", "psi")):
     t0 = float(estimates["t"].min())
     for a, col in zip(ax[0], states):
         for name, g in _groups(estimates):
-            a.semilogy(_minutes(g["t"], t0), g[f"P_{col}"], color=COLORS[name],
+            a.semilogy(*envelope(_minutes(g["t"], t0), g[f"P_{col}"]), color=COLORS[name],
                        label=LABELS[name], **STYLES[name])
         unit = UNITS[col]
         a.set(title=f"P of {SYMBOLS[col]}", ylabel=f"[({unit})$^2$]", xlabel="time [min]")
@@ -204,7 +257,7 @@ def true_errors(estimates, record, states=STATE, clip=None):
             err = g[col].to_numpy() - np.interp(t, t_true, record[f"{col}_true"])
             band = 3 * np.sqrt(g[f"P_{col}"].to_numpy())
             m = _minutes(t, t0)
-            a.plot(m, err, color=COLORS[name], label=LABELS[name],
+            a.plot(*envelope(m, err), color=COLORS[name], label=LABELS[name],
                    **dict(STYLES[name], lw=0.8))
             bands[name] = _band(a, m, band, name, reference[0])
             if name in noted:
