@@ -137,3 +137,21 @@ def test_each_band_is_drawn_in_its_filters_colour_and_the_legend_shows_it(record
         patch = legend[f"±3√P {plots.LABELS[n]}"]
         assert patch.get_facecolor()[3] == 0                      # hollow, as drawn
         assert to_rgb(patch.get_edgecolor()) == to_rgb(plots.COLORS[n])
+
+
+def test_long_lines_are_drawn_as_their_envelope_with_every_peak(record, wild):
+    """A record longer than the panel's pixels is drawn through plots.envelope: at most
+    2 * BUCKETS points a line, each line's largest and smallest value kept, for every
+    figure save_all writes."""
+    n = int((wild["filter"] == "ekf").sum())
+    assert n > 2 * plots.BUCKETS
+    fig = plots.true_errors(wild, record)
+    ekf = wild[wild["filter"] == "ekf"]
+    err = ekf["eps_z"].to_numpy() - np.interp(ekf["t"], record["t"], record["eps_z_true"])
+    line = next(line for line in fig.axes[5].get_lines() if line.get_label() == "EKF")
+    assert len(line.get_ydata()) <= 2 * plots.BUCKETS
+    assert np.nanmax(line.get_ydata()) == np.nanmax(err)
+    assert np.nanmin(line.get_ydata()) == np.nanmin(err)
+    for fig in (plots.estimates_by_axis(wild, record, 2), plots.P_diagonal(wild)):
+        assert all(len(line.get_xdata()) <= 2 * plots.BUCKETS
+                   for ax in fig.axes for line in ax.get_lines())
