@@ -310,6 +310,35 @@ def test_sigkill_then_resume_gives_the_uninterrupted_store(cluster, tmp_path):
 
 
 @pytest.mark.slow
+def test_sigterm_stops_a_campaign_as_ctrl_c_does(tmp_path):
+    """``kill`` or a batch scheduler's SIGTERM: the campaign stops with its store whole, its
+    local cluster torn down (no worker left, no leaked semaphores), exit 143."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    store = tmp_path / "s"
+    cmd = [a for a in campaign_cli(store, "x") if a not in ("--scheduler", "x")]
+    proc = subprocess.Popen(cmd + ["--workers", "2", "--quiet"], cwd=ROOT, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while len(Store(store).part_paths()) < 1 and proc.poll() is None:
+            assert time.monotonic() < deadline, "no part written in 120 s"
+            time.sleep(0.01)
+        assert proc.poll() is None, proc.stderr.read().decode()
+        children = psutil.Process(proc.pid).children(recursive=True)
+        proc.send_signal(signal.SIGTERM)
+        err = proc.communicate(timeout=60)[1].decode()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 143, err
+    assert "stopped by SIGTERM" in err and "leaked" not in err and "Traceback" not in err, err
+    gone, alive = psutil.wait_procs(children, timeout=10)
+    assert alive == [], alive
+    assert 0 < len(Store(store).keys()) < 48
+
+
+@pytest.mark.slow
 def test_local_cluster_teardown_leaves_no_worker(tmp_path):
     def workers():
         return [p for p in psutil.Process().children(recursive=True)

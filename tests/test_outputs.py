@@ -362,6 +362,93 @@ def test_sigint_during_a_run_leaves_the_previous_output_or_nothing(tmp_path, wit
         assert snapshot(out) == before
 
 
+STOPPED_WRITER = "from ehf.apps import cli\nwith cli.stop_signals():\n" + textwrap.indent(
+    SLOW_WRITER.replace("import sys, time", "import sys, time"), "    ")
+
+
+def _stop_half_way(tmp_path, script, signum):
+    """Run ``script`` (a writer that names its staging folder in a marker), send
+    ``signum`` once it is half-way; return (returncode, stderr, staging folder)."""
+    out, marker = tmp_path / "out", tmp_path / "marker"
+    proc = subprocess.Popen([sys.executable, "-c", script, str(out), str(marker)],
+                            cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True, preexec_fn=default_sigint)
+    try:
+        deadline = time.monotonic() + 60
+        while not (marker.exists() and marker.read_text()):
+            assert proc.poll() is None, proc.communicate()[1].decode()
+            assert time.monotonic() < deadline, "the writer never reached its marker"
+            time.sleep(0.01)
+        proc.send_signal(signum)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    return proc.returncode, err.decode(), Path(marker.read_text())
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP], ids=["TERM", "HUP"])
+def test_sigterm_and_sighup_stop_a_run_as_ctrl_c_does(tmp_path, signum):
+    """What ``kill``, ``timeout`` and batch schedulers send: the staging folder goes, the
+    earlier output stays (the signal used to kill the process with the folder left)."""
+    before = previous_run(tmp_path / "out")
+    code, err, tmp = _stop_half_way(tmp_path, STOPPED_WRITER, signum)
+    # An uncaught KeyboardInterrupt ends Python by SIGINT (the writer has no handler).
+    assert code in (-signal.SIGINT, 1), err
+    assert "Terminated: stopped by " + signal.Signals(signum).name in err, err
+    assert not tmp.exists() and leftovers(tmp_path) == []
+    assert snapshot(tmp_path / "out") == before
+
+
+def _cpu_seconds(pid):
+    """The CPU time a process has used, from /proc (Linux)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc (Linux)")
+def test_the_command_line_exits_143_on_sigterm_with_nothing_left(tmp_path):
+    record = tmp_path / "long.csv"
+    proc = subprocess.Popen([sys.executable, "-m", "ehf", "simulate", "--duration", "400000",
+                             "--force", "--out", str(record)], cwd=tmp_path,
+                            env={**os.environ, "PYTHONPATH": str(ROOT)},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while _cpu_seconds(proc.pid) < 3.0:     # past the imports (about 1 s), simulating
+            assert proc.poll() is None, proc.communicate()[1].decode()
+            assert time.monotonic() < deadline, "simulate never got going"
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 143, err.decode()
+    assert b"stopped by SIGTERM" in err and b"Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_killed_runs_staging_is_removed_by_the_next_run_on_this_machine(tmp_path):
+    """SIGKILL leaves the staging folder; the next run removes it once its process is gone,
+    and leaves a live process' folder and another machine's alone."""
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)
+    pid = int(dead.stdout)
+    stale = tmp_path / f".out.tmp-{outputs._HOST}-{pid}-0123abcd"
+    live = tmp_path / f".out.tmp-{outputs._HOST}-{os.getppid()}-0123abcd"
+    other = tmp_path / f".out.tmp-ffffffff-{pid}-0123abcd"
+    for folder in (stale, live, other):
+        folder.mkdir()
+        (folder / "estimates.csv").write_text("half")
+    with OutputDir(tmp_path / "out") as o:
+        o.path("a.txt").write_text("x")
+    assert not stale.exists() and live.exists() and other.exists()
+
+
 def test_a_ctrl_c_held_back_while_staging_is_created_leaves_nothing(tmp_path, monkeypatch):
     """The deferred SIGINT arrives when __enter__'s guarded block ends, before the caller's
     with-block exists to clean up: __enter__ itself must remove the staging folder."""

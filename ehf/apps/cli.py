@@ -4,9 +4,12 @@ explorer as a web page) and ``campaign`` (Monte Carlo campaigns on Dask)."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import re
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -24,7 +27,8 @@ COMPARE_EPILOG = EPILOG + """
 Exit status: 0 when every filter ran to the end; 3 when some filter stopped (it diverged,
 or Eq. 15 failed under --infeasible raise): its rows up to that step are kept, the other
 filters ran to the end, and metrics.csv says why (status, stopped_step, stopped_t);
-1 for an input, file or parameter error (one line; --debug shows the traceback)."""
+1 for an input, file or parameter error (one line; --debug shows the traceback);
+130 on Ctrl-C, 143 on SIGTERM and 129 on SIGHUP, with --out as it was or whole."""
 #: Exit status of compare when some filter stopped before the end of the record.
 EXIT_STOPPED = 3
 #: ``simulate`` refuses records of more rows than this unless --force (about 6 days at
@@ -496,24 +500,56 @@ def _join_negative_values(argv):
     return out
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP arrived: the command stops as on Ctrl-C (:func:`stop_signals`)."""
+
+    def __init__(self, signum):
+        super().__init__(f"stopped by {signal.Signals(signum).name}")
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def stop_signals():
+    """While a command runs, SIGTERM and SIGHUP (``kill``, ``timeout``, a batch scheduler,
+    a closed terminal) raise :class:`Terminated`, a KeyboardInterrupt: whatever Ctrl-C
+    cleans up (staging folders, temporary files, a local cluster) is cleaned up for them
+    too. A signal the caller set to be ignored (``nohup``) stays ignored; the previous
+    handlers come back at the end."""
+    def stop(signum, frame):
+        raise Terminated(signum)
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for name in ("SIGTERM", "SIGHUP"):
+            sig = getattr(signal, name, None)
+            if sig is not None and signal.getsignal(sig) is not signal.SIG_IGN:
+                previous[sig] = signal.signal(sig, stop)
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
 def main(argv=None):
     prog = "python -m ehf" if sys.argv[0].endswith("__main__.py") else "ehf"
     argv = _join_negative_values(sys.argv[1:] if argv is None else argv)
     args = _parser(prog).parse_args(argv)
     try:
-        return {"compare": compare, "simulate": simulate, "explore": explore,
-                "campaign": campaign}[args.command](args)
-    except KeyboardInterrupt:
+        with stop_signals():
+            return {"compare": compare, "simulate": simulate, "explore": explore,
+                    "campaign": campaign}[args.command](args)
+    except KeyboardInterrupt as stop:
         if args.debug:
             raise
         # OutputDir removed what it was staging: --out holds the earlier output, or this
         # run's complete one if the interrupt came after the swap. A campaign's store
         # holds every run that finished.
-        print("interrupted: " + ("the store holds every finished run; run the same command "
+        print(f"{stop if isinstance(stop, Terminated) else 'interrupted'}: " + ("the store holds every finished run; run the same command "
                                  "again to resume" if args.command == "campaign" else
                                  "--out holds the earlier output or this run's complete one, "
                                  "never a mix"), file=sys.stderr)
-        return 130
+        return 128 + getattr(stop, "signum", signal.SIGINT)    # 130, 143 (TERM), 129 (HUP)
     except (ValueError, OSError, ImportError) as exc:
         # Input, file-system and parameter mistakes (RecordError and OutputError are
         # ValueErrors): one line, no traceback unless asked for.

@@ -17,9 +17,11 @@ microseconds, ``DIR`` is absent. SIGINT is deferred during the swap, so Ctrl-C c
 it half-way; only a hard kill or power loss in that window leaves ``DIR`` absent, with the
 previous complete output intact in ``.DIR.old-<random>``.
 
-A hard kill (SIGKILL, power loss) during the run leaves a hidden ``.DIR.tmp-<random>``
-folder next to ``DIR``; ``DIR`` itself is untouched and such leftovers may be deleted.
-Later runs do not delete them (another run may be writing into one).
+SIGTERM and SIGHUP, from the command line, stop a run as Ctrl-C does (and are held back
+during the swap alike). A hard kill (SIGKILL, power loss) during the run leaves a hidden
+``.DIR.tmp-<host>-<pid>-<random>`` folder next to ``DIR``; ``DIR`` itself is untouched, and
+the next run into ``DIR`` on the same machine removes it once that process is gone
+(:func:`remove_stale_staging`); one whose process still runs is another run, writing.
 
 Use
 ---
@@ -41,6 +43,7 @@ import json
 import math
 import os
 import platform
+import re
 import secrets
 import shutil
 import signal
@@ -308,27 +311,41 @@ def _not_written_by(folder, earlier):
 
 # ----------------------------------------------------------------------------- signals
 
+#: The signals that stop a run (Ctrl-C; and ``kill``, ``timeout`` and batch schedulers'
+#: SIGTERM, a closed terminal's SIGHUP, which the command line turns into the same
+#: interrupt: :func:`ehf.apps.cli.stop_signals`), held back during a critical section.
+STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP")
+                     if hasattr(signal, n))
+
+
 @contextlib.contextmanager
 def _sigint_deferred():
-    """Hold SIGINT during a critical section; deliver it (as before) at the end."""
+    """Hold the :data:`STOP_SIGNALS` during a critical section; deliver the first that came
+    (as it would have been) at the end."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    received = []
+    received, previous = [], {}
     try:
-        previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
+        for sig in STOP_SIGNALS:
+            previous[sig] = signal.signal(sig, lambda signum, frame: received.append(signum))
     except (ValueError, OSError):
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         yield
         return
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         if received:
-            if callable(previous):
-                previous(signal.SIGINT, None)  # default_int_handler raises KeyboardInterrupt
-            elif previous == signal.SIG_DFL:
-                os.kill(os.getpid(), signal.SIGINT)
+            sig = received[0]
+            handler = previous[sig]
+            if callable(handler):
+                handler(sig, None)  # default_int_handler raises KeyboardInterrupt
+            elif handler == signal.SIG_DFL:
+                os.kill(os.getpid(), sig)
 
 
 # ----------------------------------------------------------------------------- the swap
@@ -382,7 +399,7 @@ class OutputDir:
     """A run's output folder, written whole or not at all (context manager).
 
     Constructing it checks ``out`` and creates nothing; entering creates a temporary
-    sibling ``.<name>.tmp-<random>``; a clean exit writes ``run.json`` last and swaps the
+    sibling ``.<name>.tmp-<host>-<pid>-<random>``; a clean exit writes ``run.json`` last and swaps the
     temporary folder into place; an exception removes it and re-raises.
 
     Parameters
@@ -525,7 +542,8 @@ class OutputDir:
             with _sigint_deferred():
                 try:
                     self._make_parents()
-                    name = f".{self._target.name}.tmp-{secrets.token_hex(4)}"
+                    remove_stale_staging(self._target)
+                    name = f".{self._target.name}.tmp-{_HOST}-{os.getpid()}-{secrets.token_hex(4)}"
                     tmp = self._target.parent / name
                     os.mkdir(tmp, 0o700)
                     self._tmp = tmp
@@ -635,6 +653,48 @@ class OutputDir:
             with contextlib.suppress(OSError):
                 os.rmdir(p)
         self._made = []
+
+
+#: This machine, as staging folders name it: a run may remove only the staging folders of
+#: its own machine's dead processes (on a shared file system another machine's pid
+#: says nothing here).
+_HOST = hashlib.sha256(platform.node().encode()).hexdigest()[:8]
+
+
+def remove_stale_staging(target):
+    """Remove the staging folders of ``target`` left by runs of this machine that were
+    killed (SIGKILL, power loss): those named ``.NAME.tmp-<host>-<pid>-<random>`` whose
+    process no longer exists. A live process' folder, another machine's, and any folder
+    of another name are left alone. Returns the folders removed."""
+    target = Path(target)
+    pattern = re.compile(re.escape(f".{target.name}.tmp-{_HOST}-") + r"(\d+)-[0-9a-f]{8}")
+    removed = []
+    try:
+        entries = list(target.parent.iterdir())
+    except OSError:
+        return removed
+    for entry in entries:
+        match = pattern.fullmatch(entry.name)
+        if not match or entry.is_symlink() or not entry.is_dir():
+            continue
+        if _alive(int(match.group(1))):
+            continue
+        shutil.rmtree(entry, ignore_errors=True)
+        removed.append(entry)
+    return removed
+
+
+def _alive(pid):
+    """Whether a process ``pid`` exists on this machine (one of another user counts)."""
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True
+    return True
 
 
 def output_dir(out, force=False, keep=()):
