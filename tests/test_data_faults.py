@@ -241,6 +241,28 @@ def test_validate_wants_a_dataframe(thing, kind):
     assert isinstance(info.value, TypeError) and isinstance(info.value, data.RecordError)
 
 
+def test_devices_and_fifos_are_named_as_such_not_as_missing(tmp_path):
+    import os
+    one_line_error(lambda: data.load("/dev/null"), r"/dev/null: is not a regular file")
+    os.mkfifo(tmp_path / "pipe")
+    one_line_error(lambda: data.load(tmp_path / "pipe"), r"pipe: is not a regular file")
+    one_line_error(lambda: data.load(tmp_path / "absent.csv"), r"absent.csv: no such file")
+
+
+def test_duplicated_and_unnamed_columns_are_named_as_such(tmp_path, small):
+    """pandas renames them (``gx.1``, ``Unnamed: 17``), which read as unknown columns."""
+    lines = small.to_csv(index=False).splitlines()
+    header = lines[0].split(",")
+    header[2] = "gx"
+    dup = tmp_path / "dup.csv"
+    dup.write_text("\n".join([",".join(header)] + lines[1:]) + "\n")
+    one_line_error(lambda: data.load(dup), r"line 1: duplicated column\(s\) \['gx'\]")
+    trailing = tmp_path / "trailing.csv"
+    trailing.write_text("\n".join(line + "," for line in lines) + "\n")
+    one_line_error(lambda: data.load(trailing),
+                   rf"line 1: column {len(header) + 1} has no name \(a comma at the end")
+
+
 def test_binary_file_is_named_as_such(tmp_path):
     path = tmp_path / "rec.csv"
     path.write_bytes(b"t,gx\n0,1\n" + bytes(range(256)))

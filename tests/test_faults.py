@@ -16,6 +16,7 @@ import json
 import math
 import os
 import re
+import shlex
 import shutil
 import signal
 import subprocess
@@ -822,8 +823,10 @@ def test_negative_x0_values_work(capsys, tmp_path, clean):
 
 
 @pytest.mark.parametrize("args,pattern", [(("--S-bar", "1,1,1"), r"S-bar.*6|6.*S-bar"),
+                                          (("--S-bar", "Identity"),
+                                           r"'Identity' is neither a name \(identity, attitude, si\)"),
                                           (("--gate", "0"), r"gate")],
-                         ids=["S-bar-wrong-count", "gate-zero"])
+                         ids=["S-bar-wrong-count", "S-bar-wrong-name", "gate-zero"])
 def test_bad_option_values_are_one_error_line(capsys, tmp_path, clean, args, pattern):
     out = tmp_path / "out"
     rc, stdout, err = run(capsys, "compare", clean, "--out", out, "--no-figures", *args)
@@ -872,6 +875,21 @@ def test_console_script_error_is_one_line(tmp_path):
                           capture_output=True, text=True, cwd=tmp_path, timeout=120)
     assert_error_line(proc.returncode, proc.stderr, r"absent\.csv")
     assert_clean(tmp_path / "out", complete=False)
+
+
+def test_a_reader_that_stops_reading_does_not_fail_the_run(tmp_path, clean):
+    """``ehf compare ... | head -1``: the reader closes the pipe (here at once); the outputs are
+    still written whole, and the status is the run's own (it was 1, "Broken pipe")."""
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        f"{shlex.quote(sys.executable)} -m ehf compare {shlex.quote(str(clean))} --out "
+        f"{shlex.quote(str(out))} --no-figures --quiet | true; "
+        "echo status=${PIPESTATUS[0]}", shell=True, executable="/bin/bash", cwd=ROOT,
+        capture_output=True, text=True, timeout=300,
+        env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert "status=0" in proc.stdout, proc.stderr
+    assert "Broken pipe" not in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert_clean(out)
 
 
 # ----------------------------------------------------------------------------- 8. progress

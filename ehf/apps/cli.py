@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
+import os
 import re
 import signal
 import sys
@@ -228,7 +229,11 @@ def _s_bar(text):
     try:
         return _floats(text, 6, "--S-bar")
     except argparse.ArgumentTypeError as exc:
-        raise ValueError(f"--S-bar: {exc}") from None
+        if re.fullmatch(r"[-+0-9.eE, ]*", text):          # numbers, but not six of them
+            raise ValueError(f"--S-bar: {exc}") from None
+        names = ", ".join(opt.S_BAR)
+        raise ValueError(f"--S-bar: {text!r} is neither a name ({names}) nor 6 numbers "
+                         f"(the diagonal, comma-separated)") from None
 
 
 class _Progress:
@@ -531,10 +536,45 @@ def stop_signals():
             signal.signal(sig, handler)
 
 
+class _ReaderMayLeave:
+    """Standard output that a reader may stop reading (``ehf compare | head -1``): once the
+    pipe is closed, what is printed goes nowhere and the command carries on, so its
+    outputs are written whole and its exit status is its own, not a "Broken pipe"."""
+
+    def __init__(self, stream):
+        self.stream, self.gone = stream, False
+
+    def _leave(self):
+        self.gone = True
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            devnull = os.open(os.devnull, os.O_WRONLY)   # so the interpreter's last flush
+            os.dup2(devnull, self.stream.fileno())       # finds somewhere to write
+            os.close(devnull)
+
+    def write(self, text):
+        if not self.gone:
+            try:
+                return self.stream.write(text)
+            except BrokenPipeError:
+                self._leave()
+        return len(text)
+
+    def flush(self):
+        if not self.gone:
+            try:
+                self.stream.flush()
+            except BrokenPipeError:
+                self._leave()
+
+    def __getattr__(self, name):
+        return getattr(self.stream, name)
+
+
 def main(argv=None):
     prog = "python -m ehf" if sys.argv[0].endswith("__main__.py") else "ehf"
     argv = _join_negative_values(sys.argv[1:] if argv is None else argv)
     args = _parser(prog).parse_args(argv)
+    stdout, sys.stdout = sys.stdout, _ReaderMayLeave(sys.stdout)
     try:
         with stop_signals():
             return {"compare": compare, "simulate": simulate, "explore": explore,
@@ -545,10 +585,11 @@ def main(argv=None):
         # OutputDir removed what it was staging: --out holds the earlier output, or this
         # run's complete one if the interrupt came after the swap. A campaign's store
         # holds every run that finished.
-        print(f"{stop if isinstance(stop, Terminated) else 'interrupted'}: " + ("the store holds every finished run; run the same command "
-                                 "again to resume" if args.command == "campaign" else
-                                 "--out holds the earlier output or this run's complete one, "
-                                 "never a mix"), file=sys.stderr)
+        what = stop if isinstance(stop, Terminated) else "interrupted"
+        print(f"{what}: " + ("the store holds every finished run; run the same command "
+                             "again to resume" if args.command == "campaign" else
+                             "--out holds the earlier output or this run's complete one, "
+                             "never a mix"), file=sys.stderr)
         return 128 + getattr(stop, "signum", signal.SIGINT)    # 130, 143 (TERM), 129 (HUP)
     except (ValueError, OSError, ImportError) as exc:
         # Input, file-system and parameter mistakes (RecordError and OutputError are
@@ -557,3 +598,5 @@ def main(argv=None):
             raise
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    finally:
+        sys.stdout = stdout

@@ -393,8 +393,11 @@ def _read_text(path):
     """
     if path.is_dir():
         raise RecordError(f"{path}: is a directory, not a record file")
-    if not path.is_file():
+    if not path.exists():
         raise RecordError(f"{path}: no such file")
+    if not path.is_file():
+        raise RecordError(f"{path}: is not a regular file (a device, FIFO or socket); give "
+                          f"a record file")
     try:
         raw = path.read_bytes()
     except OSError as exc:
@@ -430,6 +433,29 @@ def _read_text(path):
                           f"CSV") from None
 
 
+def _check_header(text, path):
+    """Refuse a header with a duplicated or an empty column name in words (pandas would
+    rename them ``gx.1`` and ``Unnamed: 17``, which the schema check then calls unknown)."""
+    import csv
+
+    first = text.split("\n", 1)[0].rstrip("\r")
+    names = next(csv.reader([first]), [])
+    if not names:
+        return
+    seen, dup = set(), []
+    for name in names:
+        if name in seen and name not in dup:
+            dup.append(name)
+        seen.add(name)
+    if dup:
+        raise RecordError(f"{path}: line 1: duplicated column(s) {dup}; each column once")
+    empty = [i + 1 for i, name in enumerate(names) if not name.strip()]
+    if empty:
+        trailing = empty == [len(names)]
+        raise RecordError(f"{path}: line 1: column {empty[0]} has no name"
+                          + (" (a comma at the end of the line?)" if trailing else ""))
+
+
 #: The cells a record file may leave a value missing with (anything else must be a number).
 NA_VALUES = ["", "nan", "NaN"]
 
@@ -462,6 +488,7 @@ def load(path, impossible="raise"):
     """
     path = Path(path)
     text = _read_text(path)
+    _check_header(text, path)
     try:
         # Parsed as numbers first: ten times faster than as text, and to the same bits (the
         # same parser). A file with any cell that is not a number is parsed again as text,
