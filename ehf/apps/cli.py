@@ -295,8 +295,9 @@ def compare(args):
     _compile_notice(engine, progress)
     start = time.perf_counter()
     try:
-        estimates, metrics, _ = pipeline.compare(record, filters, options, engine=engine,
-                                                 progress=progress)
+        # The raw results are not kept: on a long record they hold more than the tables.
+        estimates, metrics = pipeline.compare(record, filters, options, engine=engine,
+                                              progress=progress)[:2]
     except FilterError as exc:
         raise ValueError(str(exc)) from None
     if options.gamma == opt.GAMMA_MAX:

@@ -58,6 +58,7 @@ Writing: :func:`save` writes ``t`` exactly (``FLOAT_FORMAT`` if that round-trips
 from __future__ import annotations
 
 import bz2
+import codecs
 import contextlib
 import gzip
 import hashlib
@@ -386,7 +387,10 @@ _DECOMPRESS = {"gzip": gzip.decompress, "bz2": bz2.decompress, "xz": lzma.decomp
 
 
 def _read_text(path):
-    """The text of a record file, or a one-line RecordError saying why it is not CSV text.
+    """The bytes of a record file's UTF-8 text (its byte-order mark dropped), or a one-line
+    RecordError saying why it is not CSV text. Bytes, not a str: pandas reads them in
+    place, where a ``StringIO`` of the text held four bytes a character (a 100 MB record
+    took 760 MB to load).
 
     ``.gz``/``.bz2``/``.xz`` names are decompressed; compressed content under another name,
     zip archives, NUL bytes (binary files), UTF-16 and non-UTF-8 bytes are errors.
@@ -425,20 +429,21 @@ def _read_text(path):
         raise RecordError(f"{path}: line {line}: is a binary file "
                           f"(NUL byte at offset {nul}), not a CSV text file")
     try:
-        return raw.decode("utf-8-sig")
+        raw.decode("utf-8")         # checked, not kept: pandas reads the bytes themselves
     except UnicodeDecodeError as exc:
         line = raw.count(b"\n", 0, exc.start) + 1
         raise RecordError(f"{path}: line {line}: is not UTF-8 text (byte "
                           f"0x{raw[exc.start]:02x} at offset {exc.start}); save it as UTF-8 "
                           f"CSV") from None
+    return raw[3:] if raw.startswith(codecs.BOM_UTF8) else raw
 
 
-def _check_header(text, path):
+def _check_header(raw, path):
     """Refuse a header with a duplicated or an empty column name in words (pandas would
     rename them ``gx.1`` and ``Unnamed: 17``, which the schema check then calls unknown)."""
     import csv
 
-    first = text.split("\n", 1)[0].rstrip("\r")
+    first = raw.split(b"\n", 1)[0].decode("utf-8").rstrip("\r")
     names = next(csv.reader([first]), [])
     if not names:
         return
@@ -487,16 +492,16 @@ def load(path, impossible="raise"):
         schema (see :func:`validate`), naming the file, the column and the line.
     """
     path = Path(path)
-    text = _read_text(path)
-    _check_header(text, path)
+    raw = _read_text(path)
+    _check_header(raw, path)
     try:
         # Parsed as numbers first: ten times faster than as text, and to the same bits (the
         # same parser). A file with any cell that is not a number is parsed again as text,
         # so that validate names the cell.
-        df = pd.read_csv(io.StringIO(text), keep_default_na=False, na_values=NA_VALUES)
+        df = pd.read_csv(io.BytesIO(raw), keep_default_na=False, na_values=NA_VALUES)
         if not all(pd.api.types.is_numeric_dtype(d) and not pd.api.types.is_bool_dtype(d)
                    for d in df.dtypes):
-            df = pd.read_csv(io.StringIO(text), dtype=str, keep_default_na=False,
+            df = pd.read_csv(io.BytesIO(raw), dtype=str, keep_default_na=False,
                              na_values=NA_VALUES)
     except pd.errors.EmptyDataError:
         raise RecordError(f"{path}: the record is empty") from None
@@ -521,12 +526,14 @@ def format_frame_for_csv(frame):
     1 700 000 000.5 s (which ``%.10g`` would round to 1 700 000 000) round-trip exactly.
     The other columns are left as floats for ``FLOAT_FORMAT``.
     """
-    out = frame.copy()
-    if "t" in out.columns:
-        # Each time once: estimates stack the filters, so every time comes once per filter.
-        times, at = np.unique(out["t"].to_numpy(dtype=float), return_inverse=True)
-        out["t"] = np.array([_format_time(x) for x in times.tolist()], dtype=object)[at]
-    return out
+    if "t" not in frame.columns:
+        return frame.copy()
+    # Each time once: estimates stack the filters, so every time comes once per filter.
+    times, at = np.unique(frame["t"].to_numpy(dtype=float), return_inverse=True)
+    # assign shares the other columns with ``frame`` (copy on write): no copy of a day's
+    # estimates just to write them.
+    return frame.assign(t=np.array([_format_time(x) for x in times.tolist()],
+                                   dtype=object)[at])
 
 
 def save(df, path):

@@ -28,22 +28,30 @@ def _quote(s):
 
 
 def _columns(frame, float_format):
-    """Per column ``(format token, values, is_float)``, or None where pandas must write."""
+    """Per column ``(format token, block, values if float else None)``, where
+    ``block(sl)`` gives the column's cells in rows ``sl`` as a list (made a block at a
+    time: the whole column as Python objects would cost more memory than the frame); or
+    None where pandas must write the frame."""
     out = []
     for name in frame.columns:
         col = frame[name]
         dtype = col.dtype
         if dtype == np.float64:
-            out.append((float_format, col.to_numpy(), True))
+            values = col.to_numpy()
+            out.append((float_format, lambda sl, v=values: v[sl].tolist(), values))
         elif dtype == np.bool_:
-            out.append(("%s", np.where(col.to_numpy(), "True", "False").astype(object), False))
+            values = col.to_numpy()
+            out.append(("%s", lambda sl, v=values: ["True" if b else "False"
+                                                    for b in v[sl].tolist()], None))
         elif isinstance(dtype, np.dtype) and dtype.kind in "iu":
-            out.append(("%d", col.to_numpy(), False))
+            values = col.to_numpy()
+            out.append(("%d", lambda sl, v=values: v[sl].tolist(), None))
         elif dtype == object or pd.api.types.is_string_dtype(dtype):
-            values = col.to_numpy(dtype=object)
-            if not all(type(v) is str for v in values):
+            if col.isna().any() or (dtype == object and not all(
+                    type(v) is str for v in col.to_numpy())):
                 return None
-            out.append(("%s", np.array([_quote(v) for v in values], dtype=object), False))
+            out.append(("%s", lambda sl, c=col: [_quote(v) for v in c.iloc[sl].tolist()],
+                        None))
         else:
             return None
     return out
@@ -69,10 +77,10 @@ def write_csv(frame, fh, float_format):
         return
     fh.write((",".join(_quote(str(c)) for c in frame.columns) + "\n").encode("utf-8"))
     row_format = ",".join(token for token, _, _ in columns) + "\n"
-    floats = [values for _, values, is_float in columns if is_float]
+    floats = [values for _, _, values in columns if values is not None]
     for start in range(0, len(frame), BLOCK):
         sl = slice(start, start + BLOCK)
-        rows = zip(*(values[sl].tolist() for _, values, _ in columns))
+        rows = zip(*(block(sl) for _, block, _ in columns))
         missing = (np.isnan(np.column_stack([f[sl] for f in floats])).any(axis=1) if floats
                    else np.zeros(len(frame.index[sl]), dtype=bool))
         if not missing.any():
@@ -85,5 +93,5 @@ def write_csv(frame, fh, float_format):
 
 def _with_missing(row, columns):
     """A row that holds a NaN, cell by cell (NaN as an empty cell)."""
-    return ",".join("" if is_float and v != v else token % v
-                    for v, (token, _, is_float) in zip(row, columns)) + "\n"
+    return ",".join("" if values is not None and v != v else token % v
+                    for v, (token, _, values) in zip(row, columns)) + "\n"

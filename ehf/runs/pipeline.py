@@ -170,13 +170,23 @@ def run_arrays(a, filter="soehf", options=Options(), engine=ENGINE, progress=Non
 
 def to_frame(t, filter, result):
     """Estimates of a run as a DataFrame with the columns of ``estimates.csv``."""
-    cols = {"t": t, "filter": filter}
+    return stacked(t, {filter: result})
+
+
+def stacked(t, results):
+    """The estimates of several runs on times ``t``, stacked in the order given, as one
+    DataFrame with the columns of ``estimates.csv`` (a run that stopped has its rows up
+    to its stop). Each column is written once, straight from the results: a day's
+    estimates stacked through a frame per filter took twice their memory."""
+    runs = list(results.values())
+    cols = {"t": np.concatenate([t[:len(r.x)] for r in runs]),
+            "filter": np.repeat(np.array(list(results), dtype=object), [len(r.x) for r in runs])}
     for j, name in enumerate(STATE):
-        cols[name] = result.x[:, j]
+        cols[name] = np.concatenate([r.x[:, j] for r in runs])
     for j, name in enumerate(STATE):
-        cols[f"P_{name}"] = result.P_diag[:, j]
-    cols["feasible"] = result.feasible
-    return pd.DataFrame(cols, columns=list(ESTIMATE_COLUMNS))
+        cols[f"P_{name}"] = np.concatenate([r.P_diag[:, j] for r in runs])
+    cols["feasible"] = np.concatenate([r.feasible for r in runs])
+    return pd.DataFrame(cols, columns=list(ESTIMATE_COLUMNS), copy=False)
 
 
 def as_options(options):
@@ -270,14 +280,13 @@ def compare(record, filters=registry.PAPER, options=Options(), engine=ENGINE, pr
         pool.shutdown(wait=True, cancel_futures=True)
     disturbance = energy(a, options, engine)
     denominator = energy_denominator(disturbance)          # shared by every filter
-    results, frames, rows = {}, [], []
+    results, rows = {}, []
     for name, run in zip(filters, runs):
         failure = run.exception()
         if failure is not None and not isinstance(failure, FilterError):
             raise failure
         res = run.result()[0] if failure is None else failure.partial
         results[name] = res
-        frames.append(to_frame(t[:len(res.x)], name, res))
         if a.truth is not None:
             m = metrics.score_table(scoring.state_scores(a, None if failure else res))
         else:
@@ -292,7 +301,7 @@ def compare(record, filters=registry.PAPER, options=Options(), engine=ENGINE, pr
         m["gaps"] = len(a.time.gaps)
         m["longest_gap"] = a.time.longest_gap
         rows.append(m)
-    return pd.concat(frames, ignore_index=True), pd.concat(rows, ignore_index=True), results
+    return stacked(t, results), pd.concat(rows, ignore_index=True), results
 
 
 def _reporter(progress, name, stop):
