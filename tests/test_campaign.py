@@ -143,15 +143,66 @@ def test_campaign_command_errors_are_one_line_exit_1(tmp_path, capsys):
     (tmp_path / "mine" / "notes.txt").write_text("not a store")
     spec = tmp_path / "bad.toml"
     spec.write_text('store = "x"\ngama = [1e-3]\n')
+    not_a_number = tmp_path / "nan.toml"
+    not_a_number.write_text(f'store = "{tmp_path / "s"}"\ngamma = ["abc"]\n')
     for argv, message in ((["--seeds", "3"], "needs --store"),
                           (["--store", str(tmp_path / "mine")], "not an ehf campaign store"),
                           (["--store", str(tmp_path / "s"), "--seeds", "5:2"], "names no seed"),
                           (["--store", str(tmp_path / "s"), "--scenario", "moon"], "scenario"),
-                          (["--spec", str(spec)], "unknown keys ['gama']")):
+                          (["--spec", str(spec)], "unknown keys ['gama']"),
+                          (["--store", str(tmp_path / "s"), "--seeds", "10000000"],
+                           "a campaign of 10,000,000 records is more than one campaign plans"),
+                          (["--store", str(tmp_path / "s"), "--seeds", "60000",
+                            "--scenario", "default", "stress"], "120,000 records"),
+                          (["--spec", str(not_a_number)],
+                           f"{not_a_number}: gamma: 'abc' is not a number")):
         assert cli.main(["campaign", *argv]) == 1
         err = capsys.readouterr().err
         assert err.startswith("error: ") and message in err and err.count("\n") == 1, err
     assert not (tmp_path / "s").exists()
+
+
+def test_a_campaign_plans_at_most_max_records_at_once_and_says_how_to_split():
+    import time as clock
+    start = clock.perf_counter()
+    with pytest.raises(ValueError, match=r"run its seeds in ranges \(--seeds A:B\)"):
+        cmp.parse_seeds("10000000")
+    with pytest.raises(ValueError, match="200,000 records"):
+        cmp.Campaign(seeds=range(100_000), gammas=(1e-3, 1e-2))
+    assert clock.perf_counter() - start < 5       # refused before anything is built
+    from ehf.studies import plan
+    assert len(cmp.parse_seeds(str(plan.MAX_RECORDS))) == plan.MAX_RECORDS
+
+
+def test_a_store_that_cannot_be_written_or_is_another_versions_is_refused_at_once(
+        tmp_path, monkeypatch, capsys):
+    import json
+    from ehf.apps import cli
+    from ehf.studies import store as store_mod
+
+    old = tmp_path / "old"
+    Store(old).prepare()
+    marker = old / store_mod.MARKER
+    marker.write_text(json.dumps({"format": store_mod.FORMAT, "ehf": "0.0.1"}))
+    with pytest.raises(StoreError, match=r"written by ehf 0.0.1; this is ehf .*give a new folder"):
+        Store(old).prepare()
+    marker.write_text(json.dumps({"format": store_mod.FORMAT}))      # before versions
+    with pytest.raises(StoreError, match="written by an earlier ehf"):
+        Store(old).prepare()
+    assert Store(old).read().empty                                 # reading still works
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o500)
+    if os.geteuid() == 0:              # root writes anywhere: the folder refuses as it would
+        import errno
+
+        def refuse(self, *a, **k):
+            raise PermissionError(errno.EACCES, "Permission denied", str(self))
+        monkeypatch.setattr(Path, "mkdir", refuse)
+    start = time.perf_counter()
+    assert cli.main(["campaign", "--store", str(locked / "s"), "--seeds", "2"]) == 1
+    assert time.perf_counter() - start < 10                        # before any cluster
+    err = capsys.readouterr().err
+    assert "cannot write the store here (Permission denied)" in err and err.count("\n") == 1
 
 
 # ---------------------------------------------------------------- on a cluster

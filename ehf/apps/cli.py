@@ -410,6 +410,21 @@ def _spec(path):
     return spec
 
 
+def _numbers(values, key, args):
+    """``values`` as floats, or a ValueError naming the key and where it came from."""
+    out = []
+    for v in values:
+        try:
+            if isinstance(v, bool):
+                raise ValueError
+            out.append(float(v))
+        except (TypeError, ValueError):
+            where = f"{args.spec}: {key}" if getattr(args, key, None) is None and args.spec \
+                else f"--{key}"
+            raise ValueError(f"{where}: {v!r} is not a number") from None
+    return tuple(out)
+
+
 def _listed(value):
     return None if value is None else list(value) if isinstance(value, (list, tuple)) else [value]
 
@@ -443,13 +458,14 @@ def campaign(args):
     gammas, S_bars, policies = (_listed(given(k)) for k in ("gamma", "S_bar", "infeasible"))
     spec_ = cmp.Campaign(
         scenarios=tuple(_listed(given("scenario")) or ["default"]), filters=tuple(filters),
-        seeds=seeds, gammas=None if gammas is None else tuple(float(g) for g in gammas),
+        seeds=seeds, gammas=None if gammas is None else _numbers(gammas, "gamma", args),
         S_bars=None if S_bars is None else
         tuple(v if isinstance(v, list) else _s_bar(str(v)) for v in S_bars),
         duration=given("duration"), options=options, engine=given("engine") or opt.ENGINE,
         grid=(("infeasible", tuple(policies)),) if policies else ())
     from ehf.studies.store import Store
     store = Store(store)
+    store.prepare()            # a store it cannot write is refused now, not after the start
     quiet = args.quiet
     tasks = spec_.tasks()
     if not quiet:

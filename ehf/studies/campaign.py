@@ -234,6 +234,7 @@ def run_campaign(campaign, store, scheduler=None, workers=None, progress=None,
     Report
     """
     store = store if isinstance(store, Store) else Store(store)
+    store.prepare()
     total = len(campaign.keys())
     todo = pending(campaign.tasks(), store.keys())
     count = Progress(total=total, stored=total - sum(len(t.filters) for t in todo))

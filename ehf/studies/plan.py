@@ -176,6 +176,8 @@ class Campaign:
         for name, values in self.axes():
             if not values:
                 raise ValueError(f"no values given for {name}")
+        _check_size(len(seeds) * len(self.scenarios) * math.prod(
+            len(values) for _, values in self.axes()))
         self.option_sets()                  # every combination checked now, not on a worker
 
     def axes(self):
@@ -223,7 +225,8 @@ def pending(tasks, done):
 
 
 def parse_seeds(text):
-    """``"N"`` for seeds 0 ... N-1, or ``"A:B"`` for A ... B-1 (a ValueError otherwise)."""
+    """``"N"`` for seeds 0 ... N-1, or ``"A:B"`` for A ... B-1 (a ValueError otherwise, and
+    for more than :data:`MAX_RECORDS` seeds)."""
     try:
         if ":" in text:
             a, b = (int(v) for v in text.split(":"))
@@ -233,7 +236,22 @@ def parse_seeds(text):
         raise ValueError(f"--seeds takes N or A:B (integers), got {text!r}") from None
     if b <= a:
         raise ValueError(f"--seeds {text!r} names no seed")
+    _check_size(b - a)
     return tuple(range(a, b))
+
+
+#: The most records (seeds x scenarios x option sets) one campaign plans: its tasks are
+#: made before the first runs (about 1 kB each, and 2 s for this many), so ten million
+#: seeds took 4.4 GB and minutes before any run. A larger study is several campaigns over
+#: seed ranges (``--seeds A:B``) into the same store, which keeps every run once.
+MAX_RECORDS = 100_000
+
+
+def _check_size(records):
+    if records > MAX_RECORDS:
+        raise ValueError(f"a campaign of {records:,} records is more than one campaign plans "
+                         f"({MAX_RECORDS:,}, ehf.studies.plan.MAX_RECORDS): run its seeds in "
+                         f"ranges (--seeds A:B), each into the same store")
 
 
 def _labels(task, filter):

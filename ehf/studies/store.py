@@ -29,6 +29,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ehf.data.files import atomic_file, fsync_dir
+from ehf.version import __version__
 from ehf.studies.plan import KEY
 
 #: The format this module writes; a store of another format is refused.
@@ -111,8 +112,29 @@ class Store:
         marker = self.path / MARKER
         if not marker.exists():
             with atomic_file(marker) as fh:
-                fh.write(json.dumps({"format": FORMAT}).encode())
+                fh.write(json.dumps({"format": FORMAT, "ehf": __version__}).encode())
         self.parts.mkdir(exist_ok=True)
+
+    def prepare(self):
+        """Make the store ready for this version of ehf to add runs to, or refuse at once
+        (:class:`StoreError`, one line): a folder it cannot write (found before a cluster
+        starts, not after the first results), or a store another version of ehf wrote
+        (its runs would mix with this version's in one table; reading it stays possible).
+        """
+        try:
+            self._create()
+            probe = self.parts / f".probe-{uuid.uuid4().hex[:8]}"
+            probe.write_bytes(b"")
+            probe.unlink()
+        except OSError as exc:
+            raise StoreError(f"{self.path}: cannot write the store here "
+                             f"({exc.strerror or exc})") from None
+        written_by = json.loads((self.path / MARKER).read_text()).get("ehf")
+        if written_by != __version__:
+            raise StoreError(f"{self.path}: a store written by "
+                             f"{'ehf ' + written_by if written_by else 'an earlier ehf'}; "
+                             f"this is ehf {__version__}, whose runs may differ: give a new "
+                             f"folder (reading it, Store(path).read() or campaign.summary, still works)")
 
     # ------------------------------------------------------------------ writing
 
