@@ -382,3 +382,57 @@ def test_served_explorer_sliders_redraw(served):
         _wait_for_change(page, src, text, "the served page's γ slider to about 3e-4")
         assert _readout(page).count("Eq. 15 held at every step") == 2
         page.screenshot(path=ARTIFACTS / "served-after-gamma.png", full_page=True)
+
+
+def test_explore_on_a_taken_port_says_so_before_printing_an_address(capsys):
+    """Another server holds the port: one line, at once, and no address (with its token)
+    printed for the other server to receive."""
+    from ehf.apps import cli
+    with socket.socket() as other:
+        other.bind(("127.0.0.1", 0))
+        other.listen()
+        port = other.getsockname()[1]
+        start = time.monotonic()
+        assert cli.main(["explore", "--port", str(port)]) == 1
+        assert time.monotonic() - start < 10
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1, (out, err)
+    assert f"port {port} on 127.0.0.1 is taken by another server" in err
+
+
+@pytest.mark.slow
+def test_the_server_ends_with_its_parent_even_killed_outright(tmp_path):
+    """``ehf explore`` killed by SIGKILL (nothing of it can run): its Voila server gets
+    SIGTERM from the kernel and stops, kernels included; the next server removes the
+    temporary folder the killed one left."""
+    import psutil
+    from ehf.apps import served
+    parent = subprocess.Popen(
+        [sys.executable, "-c", "import time; from ehf.apps import served; "
+         "s = served.Server().start(); print(s.port, s.process.pid, flush=True); "
+         "time.sleep(600)"], cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        port, pid = (int(v) for v in parent.stdout.readline().split())
+        folders = list(Path(tempfile_dir()).glob(f"{served.FOLDER_PREFIX}{parent.pid}-*"))
+        assert len(folders) == 1 and psutil.pid_exists(pid)
+        parent.kill()
+        parent.wait(10)
+        try:
+            psutil.Process(pid).wait(30)          # the server's own SIGTERM
+        except psutil.NoSuchProcess:
+            pass
+        assert not psutil.pid_exists(pid) or psutil.Process(pid).status() == "zombie"
+        with pytest.raises(OSError):
+            urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=2)
+        served._remove_stale_folders()
+        assert not folders[0].exists()
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait(10)
+
+
+def tempfile_dir():
+    import tempfile
+    return tempfile.gettempdir()

@@ -13,6 +13,7 @@ started, as a whole process group, whether the caller ends normally or fails.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import secrets
@@ -41,6 +42,61 @@ def _free_port():
     with socket.socket() as s:
         s.bind((HOST, 0))
         return s.getsockname()[1]
+
+
+#: The temporary folders of servers, ``ehf-explore-<pid>-<random>``: the next server
+#: removes those whose process is gone (a parent killed outright cannot).
+FOLDER_PREFIX = "ehf-explore-"
+
+
+def _die_with_parent(parent):
+    """In the server's process, before it runs: ask Linux to send it SIGTERM when the
+    process that started it ends, however it ends (SIGKILL included), so that no server
+    outlives its ``ehf explore``; where that cannot be asked, the parent's own stop is
+    all there is."""
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM)          # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:                 # the parent ended before the request
+        os._exit(1)
+
+
+def _remove_stale_folders():
+    """Remove the temporary folders of servers whose ``ehf explore`` process is gone."""
+    import re
+    import shutil
+
+    pattern = re.compile(re.escape(FOLDER_PREFIX) + r"(\d+)-\w+")
+    base = Path(tempfile.gettempdir())
+    try:
+        entries = list(base.iterdir())
+    except OSError:
+        return
+    for entry in entries:
+        match = pattern.fullmatch(entry.name)
+        if not match or entry.is_symlink() or not entry.is_dir():
+            continue
+        try:
+            if entry.stat().st_uid != os.getuid():
+                continue
+            os.kill(int(match.group(1)), 0)
+        except ProcessLookupError:
+            shutil.rmtree(entry, ignore_errors=True)
+        except OSError:
+            continue
+
+
+def _port_taken(port):
+    """Whether something already listens on ``HOST:port``."""
+    with socket.socket() as s:
+        try:
+            s.bind((HOST, port))
+        except OSError:
+            return True
+    return False
 
 
 def _write_app(folder):
@@ -102,7 +158,11 @@ class Server:
             import voila  # noqa: F401
         except ImportError:
             raise ImportError("ehf explore needs voila (pip install -r environment.txt)") from None
-        self._folder = tempfile.TemporaryDirectory(prefix="ehf-explore-")
+        if _port_taken(self.port):
+            raise ServerError(f"port {self.port} on {HOST} is taken by another server; give "
+                              f"another --port, or 0 for a free one")
+        _remove_stale_folders()
+        self._folder = tempfile.TemporaryDirectory(prefix=f"{FOLDER_PREFIX}{os.getpid()}-")
         folder = Path(self._folder.name)
         app = _write_app(folder)
         self.log_path = folder / "voila.log"
@@ -113,10 +173,13 @@ class Server:
                  f"--port={self.port}", f"--Voila.ip={HOST}", f"--Voila.token={self.token}",
                  "--Voila.port_retries=0", "--VoilaConfiguration.show_tracebacks=True"],
                 stdout=log, stderr=subprocess.STDOUT, cwd=folder, env=env,
-                start_new_session=True)      # its own process group: stopped with its kernels
+                start_new_session=True,      # its own process group: stopped with its kernels
+                preexec_fn=functools.partial(_die_with_parent, os.getpid()))
         deadline = time.monotonic() + self.startup_seconds
         while True:
-            if self._answers():
+            # Only this server's answer counts: while its process runs (a server that
+            # fails to bind exits), and only a 200 for a file Voila serves.
+            if self.process.poll() is None and self._answers():
                 return self
             if self.process.poll() is not None or time.monotonic() > deadline:
                 code = self.process.poll()
@@ -133,9 +196,7 @@ class Server:
             with urllib.request.urlopen(f"{self.base}/voila/static/favicon.ico?token={self.token}",
                                         timeout=2) as r:
                 return r.status == 200
-        except urllib.error.HTTPError as e:
-            return e.code < 500
-        except OSError:
+        except OSError:             # HTTPError included: a 4xx is not the explorer answering
             return False
 
     def stop(self):
