@@ -2,7 +2,8 @@
 served as a web page by ``ehf explore`` (Voilà).
 
 JupyterLab: started on 127.0.0.1 with a random port and token in a scratch copy of the
-notebooks; the test opens ``03_explorer.ipynb``, runs all cells, drags the γ slider twice
+notebooks; the test opens ``03_explorer.ipynb``, runs the cells up to the explorer (not
+the later ones, which kept a loaded machine's kernel busy), drags the γ slider twice
 with the mouse, and checks that the figure and the RMSE / Eq. 15 readout changed each time
 (and that Eq. 15 holds everywhere once γ is small). The served page: ``python -m ehf
 explore`` on a free port with a token; the test moves γ and checks the same. Screenshots
@@ -197,22 +198,33 @@ def _accept_kernel_dialog(page):
         dialog.first.wait_for(state="detached", timeout=10_000)
 
 
-def _run_all_cells(page, tries=5):
-    """Run > Run All Cells from the menu, until a running cell ([*]) or the explorer's
-    figure shows that execution started (the command is disabled for a moment while the
-    kernel connects). The saved notebook's own prompts ([1], [2], ...) prove nothing."""
+#: The explorer's notebook cell that follows the explorer: running every cell above it runs
+#: the imports and the explorer and nothing after (the later cells, the atlas and the
+#: η/ξ table, kept the kernel busy for minutes on a loaded machine, and a busy kernel
+#: does not draw the widget).
+AFTER_EXPLORER = "Without a kernel"
+
+
+def _run_explorer_cells(page, tries=5):
+    """Select the cell after the explorer and run Run > Run All Above Selected Cell from
+    the menu, until a running cell ([*]) or the explorer's figure shows that execution
+    started (the command is disabled for a moment while the kernel connects). The saved
+    notebook's own prompts ([1], [2], ...) prove nothing."""
     started = (".jp-InputArea-prompt:text-matches('\\[\\*\\]'), "
                ".jupyter-widgets img")
+    cell = page.locator(f".jp-Notebook .jp-Cell:has-text('{AFTER_EXPLORER}')").first
     for _ in range(tries):
         _accept_kernel_dialog(page)
+        page.keyboard.press("Escape")                     # command mode: clicks select
+        cell.click(position={"x": 8, "y": 8})
         page.get_by_role("menuitem", name="Run", exact=True).click()
-        page.get_by_text("Run All Cells", exact=True).click()
+        page.get_by_text("Run All Above Selected Cell", exact=True).click()
         try:
             page.locator(started).first.wait_for(timeout=10_000)
             return
         except Exception:
             page.keyboard.press("Escape")
-    pytest.fail(f"Run All Cells did not start the notebook after {tries} tries")
+    pytest.fail(f"Run All Above Selected Cell did not start the notebook after {tries} tries")
 
 
 def _cell_errors(page):
@@ -250,7 +262,7 @@ def _wait_for_explorer(page):
         if running.count():
             idle_since = time.monotonic()
         elif time.monotonic() - idle_since > 30:
-            _run_all_cells(page)
+            _run_explorer_cells(page)
             idle_since = time.monotonic()
         page.wait_for_timeout(500)
     pytest.fail(f"the explorer's figure did not appear within {RUN_SECONDS} s ({_page_state(page)})")
@@ -293,7 +305,7 @@ def test_explorer_sliders_redraw_in_jupyterlab(lab):
         page.locator(".jp-Notebook").wait_for(timeout=STARTUP_SECONDS * 1000)
         page.locator(".jp-Notebook-ExecutionIndicator[data-status='idle']").wait_for(
             timeout=STARTUP_SECONDS * 1000)
-        _run_all_cells(page)
+        _run_explorer_cells(page)
         _wait_for_explorer(page)
         page.locator(".jp-Notebook-ExecutionIndicator[data-status='idle']").wait_for(
             timeout=RUN_SECONDS * 1000)
