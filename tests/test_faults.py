@@ -711,14 +711,30 @@ def test_an_interrupted_compare_stops_its_filters_between_chunks(monkeypatch):
 
 
 def test_gamma_max_when_the_filter_fails_even_at_gamma_zero_is_one_line(capsys, tmp_path,
-                                                                        clean_frame):
+                                                                        clean_frame, monkeypatch):
     """Issue 22, case 12: time in microseconds makes Eq. 15 fail at gamma = 0; --gamma max
-    said so with a traceback ending in FilterError."""
+    said so with a traceback ending in FilterError. (The loader now refuses such a time
+    column, case 5: its check is switched off here, as for a record it cannot judge.)"""
+    monkeypatch.setattr(data, "_check_seconds", lambda *a: None)
     frame = clean_frame.assign(t=clean_frame["t"] * 1e6)
     rec = save(frame, tmp_path / "microseconds.csv")
     rc, _, err = run(capsys, "compare", rec, "--gamma", "max", "--out", tmp_path / "out",
                      "--no-figures", "--quiet")
     assert_error_line(rc, err, r"no gamma limit", r"fails even at gamma = 0", r"Eq\. 15")
+
+
+@pytest.mark.parametrize("column,change,unit", [
+    ("t", lambda v: v / 60.0, "minutes"), ("t", lambda v: 60000.0 + v / 86400.0, "days"),
+    ("t", lambda v: v * 1e6, "microseconds"), ("t", lambda v: v / 3600.0, "hours"),
+    ("ires_roll", np.radians, "radians"), ("ires_pitch", np.radians, "radians")],
+    ids=["t-minutes", "t-MJD", "t-microseconds", "t-hours", "ires_roll-rad", "ires_pitch-rad"])
+def test_a_column_in_another_unit_is_refused_naming_the_unit(capsys, tmp_path, clean_frame,
+                                                              column, change, unit):
+    """Issue 22, case 5: these passed the loader, and the RMSE grew 17-30x without a word."""
+    rec = tmp_path / "units.csv"
+    clean_frame.assign(**{column: change(clean_frame[column])}).to_csv(rec, index=False)
+    rc, _, err = run(capsys, "compare", rec, "--out", tmp_path / "out", "--no-figures")
+    assert_error_line(rc, err, rf"column '{column}'", rf"looks? like {unit}")
 
 
 # ----------------------------------------------------------------------------- 7. file and input mistakes

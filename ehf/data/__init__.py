@@ -73,7 +73,7 @@ import pandas as pd
 
 from ehf.data import tables
 from ehf.data.files import atomic_file
-from ehf.models.cbers2 import GYRO, MEASUREMENTS, OMEGA0, STATE, SUN, dss_angles
+from ehf.models.cbers2 import GYRO, MEASUREMENTS, NOISE, OMEGA0, STATE, SUN, dss_angles
 
 REQUIRED = ("t",) + GYRO + SUN + MEASUREMENTS
 TRUTH = tuple(f"{s}_true" for s in STATE)
@@ -334,31 +334,43 @@ def _sun_rate(t, s):
     return float(np.median(angle / (t[lag:] - t[:-lag])))
 
 
+#: Units a time column is found in instead of seconds, by how many seconds one unit is:
+#: judged by the sun vector's turn rate per unit of t against omega0 (:func:`_check_seconds`).
+TIME_UNITS = {"microseconds": 1e-6, "milliseconds": 1e-3, "minutes": 60.0, "hours": 3600.0,
+              "days (MJD or JD?)": 86400.0}
+
+
 def _check_seconds(t, s, where):
-    """Reject a time axis in milliseconds, judged by the sun vector's rate against omega0.
+    """Reject a time axis in another unit than seconds, judged by the sun vector's rate
+    against omega0.
 
     In the orbital frame the sun vector turns once per orbit, at ``omega0 * cos(beta)``
     rad/s (beta = 22.5 deg for CBERS-2). If ``t`` is in ms the same turn is spread over
-    1000 times more units of t. A rate per unit of t within a factor ``MS_FACTOR`` of
-    ``omega0 / 1000`` is therefore rejected; a sun vector that barely moves is not checked.
+    1000 times more units of t; in minutes over 60 times fewer. A rate per unit of t within
+    a factor ``MS_FACTOR`` of ``omega0`` times a unit of :data:`TIME_UNITS` (in s) is
+    rejected, naming that unit; a sun vector that barely moves is not checked.
     """
     rate = _sun_rate(t, s)
     if rate is None:
         return
     ratio = rate / OMEGA0
-    if 1e-3 / MS_FACTOR <= ratio <= 1e-3 * MS_FACTOR:
-        dt = np.median(np.diff(t))
-        raise RecordError(f"{where}: column 't', line 2: time looks like milliseconds (the sun "
-                          f"vector turns at {ratio:.3g} x omega0 per unit of t, about omega0/1000; "
-                          f"median step {dt:.4g}); the schema wants seconds")
+    for unit, seconds in TIME_UNITS.items():
+        if seconds / MS_FACTOR <= ratio <= seconds * MS_FACTOR:
+            dt = np.median(np.diff(t))
+            raise RecordError(f"{where}: column 't', line 2: time looks like {unit} (the sun "
+                              f"vector turns at {ratio:.3g} x omega0 per unit of t, about "
+                              f"omega0 x {seconds:g}; median step {dt:.4g}); the schema wants "
+                              f"seconds")
 
 
 def _check_degrees(cols, where):
     """Reject angle columns that are plainly in radians.
 
     DSS readings are compared with Eq. 17 at zero attitude (a few degrees away at most):
-    a column far from it in degrees but close to it once converted is in radians. The
-    gyro pitch rate is ``-omega0`` in flight; its median at ``-omega0`` in rad/s means rad/s.
+    a column far from it in degrees but close to it once converted is in radians. IRES
+    readings, the attitude itself, by their sample-to-sample scatter against the sensor's
+    noise. The gyro pitch rate is ``-omega0`` in flight; its median at ``-omega0`` in rad/s
+    means rad/s.
     """
     s = np.column_stack([cols["s0x"], cols["s0y"], cols["s0z"]])
     predicted = dss_angles(s)          # Eq. 17 at zero attitude: the body sun vector is S0
@@ -372,6 +384,21 @@ def _check_degrees(cols, where):
             raise RecordError(f"{where}: column {c!r}, line {rows[0] + 2}: angles look like "
                               f"radians (median misfit {as_is:.1f} deg as given, "
                               f"{converted:.1f} deg if converted); the schema wants degrees")
+    for c in ("ires_roll", "ires_pitch"):
+        # IRES angles are the attitude, small in either unit: their scale shows in their
+        # noise. Sample to sample they scatter by the sensor's noise (about
+        # NOISE["ires_sigma"] deg); in radians by 1/57 of it, which no Earth sensor is.
+        v = cols[c][np.isfinite(cols[c])]
+        if v.size < 20:
+            continue
+        d = np.diff(v)
+        scatter = 1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2)
+        sigma = NOISE["ires_sigma"]
+        if scatter < 0.1 * sigma and 1 / 3 <= np.degrees(scatter) / sigma <= 3:
+            raise RecordError(f"{where}: column {c!r}, line 2: angles look like radians (they "
+                              f"scatter by {scatter:.2g} sample to sample, "
+                              f"{np.degrees(scatter):.2g} if converted to degrees, against an "
+                              f"IRES noise of about {sigma:g} deg); the schema wants degrees")
     gy = np.median(cols["gy"])
     if abs(gy + OMEGA0) < 0.2 * OMEGA0:
         raise RecordError(f"{where}: column 'gy', line 2: median pitch rate {gy:.3g} equals "
