@@ -737,6 +737,33 @@ def test_a_column_in_another_unit_is_refused_naming_the_unit(capsys, tmp_path, c
     assert_error_line(rc, err, rf"column '{column}'", rf"looks? like {unit}")
 
 
+@pytest.mark.parametrize("fault,expected", [
+    (lambda f: f.assign(ires_roll=f["ires_roll"].where(~f.index.to_series().between(300, 900),
+                                                       f["ires_roll"][300])),
+     r"ires_roll holds \S+ for 601 samples from line 302 \(stuck\?\)"),
+    (lambda f: f.assign(gz=f["gz"] + 2.0 * f.index.to_series().between(500, 504)),
+     r"gz jumps by \+(?:2|1\.99\d*) deg/s at line 502 .*, and 1 more jump\b")],
+    ids=["stuck-ires", "gyro-jump"])
+def test_a_stuck_sensor_and_a_rate_jump_are_reported_and_the_run_goes_on(
+        capsys, tmp_path, clean_frame, fault, expected):
+    """Issue 22, case 6: these passed without a word (roll RMSE 19x, yaw 56x)."""
+    rec = save(fault(clean_frame), tmp_path / "fault.csv")
+    out = tmp_path / "out"
+    rc, stdout, err = run(capsys, "compare", rec, "--out", out, "--no-figures", "--quiet")
+    assert rc == 0, err
+    assert re.search("data quality .*" + expected, stdout), stdout
+    metrics = pd.read_csv(out / "metrics.csv")
+    assert metrics["data_quality"].str.contains(expected).all()
+
+
+def test_no_data_quality_finding_on_any_shipped_or_simulated_scenario():
+    from ehf.models.cbers2 import simulate as sim
+    for name in data.RECORDS:
+        assert data.quality(data.load(data.shipped(name))) == [], name
+    for name, scenario in sim.SCENARIOS.items():
+        assert data.quality(data.validate(sim.simulate(scenario, duration=1800.0))) == [], name
+
+
 # ----------------------------------------------------------------------------- 7. file and input mistakes
 
 def _gzip_named_csv(tmp_path, clean):

@@ -350,6 +350,9 @@ def _summary(metrics, record=None):
         counts = ", ".join(f"{f} {int(n)}" for f, n in first["rejected"].items())
         notes.append(f"innovation gate ({recursion.GATE:g} sigma unless --gate) rejected "
                      f"measurements: {counts}")
+    if "data_quality" in first and first["data_quality"].iloc[0]:
+        notes.append("data quality (the filters ran on the record as it is; check the sensor): "
+                     + first["data_quality"].iloc[0])
     impossible = getattr(record, "attrs", {}).get("impossible", {}) if record is not None else {}
     if any(impossible.values()):
         notes.append("impossible values treated as missing: " +

@@ -669,6 +669,65 @@ def too_short(t, min_samples=MIN_SAMPLES):
     return len(_times(t)) < min_samples
 
 
+#: A sensor that gives the same value, bit for bit, this many samples in a row is flagged as
+#: stuck (a noisy reading repeats to 10 digits about never; 20 is 10 s at 2 Hz).
+STUCK_SAMPLES = 20
+#: A gyro rate that changes between two samples by more than this many times its usual
+#: sample-to-sample scatter (a robust sigma of the differences) is flagged as a jump; the
+#: largest of the shipped scenarios' is about 4.
+JUMP_SIGMAS = 25.0
+
+
+def quality(record):
+    """Data-quality findings of a validated record, in words: sensors stuck at one value
+    and implausible gyro jumps (:data:`STUCK_SAMPLES`, :data:`JUMP_SIGMAS`). They do not
+    stop a run (the filters still run on the record as it is); ``compare`` reports them in
+    its summary and in ``metrics.csv`` (``data_quality``).
+
+    Returns
+    -------
+    list of str
+        One finding each, naming the column, the file line and the size; empty for a
+        record where nothing looks wrong.
+    """
+    found = []
+    for c in MEASUREMENTS + GYRO:
+        v = record[c].to_numpy(dtype=float)
+        same = np.concatenate([[False], (v[1:] == v[:-1]) & np.isfinite(v[1:])])
+        # Runs of repeats: a run of k equal samples is k - 1 consecutive True.
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], same.astype(np.int8), [0]])))
+        starts, ends = edges[::2], edges[1::2]
+        if starts.size:
+            longest = int(np.argmax(ends - starts))
+            n = int(ends[longest] - starts[longest]) + 1
+            if n >= STUCK_SAMPLES:
+                k = int(starts[longest]) - 1
+                more = int(np.sum(ends - starts + 1 >= STUCK_SAMPLES)) - 1
+                found.append(f"{c} holds {v[k]:.10g} for {n} samples from line {k + 2} "
+                             f"(stuck?)" + (f", and {_count(more, 'more such run')}" if more
+                                            else ""))
+    for c in GYRO:
+        v = record[c].to_numpy(dtype=float)
+        d = np.diff(v)
+        if d.size < 10:
+            continue
+        sigma = 1.4826 * np.median(np.abs(d - np.median(d)))
+        if not sigma > 0:
+            continue
+        jumps = np.flatnonzero(np.abs(d) > JUMP_SIGMAS * sigma)
+        if jumps.size:
+            k = int(jumps[np.argmax(np.abs(d[jumps]))])
+            found.append(f"{c} jumps by {d[k]:+.4g} deg/s at line {k + 3} "
+                         f"({abs(d[k]) / sigma:.0f} x its usual change between samples)"
+                         + (f", and {_count(jumps.size - 1, 'more jump')}" if jumps.size > 1
+                            else ""))
+    return found
+
+
+def _count(n, thing):
+    return f"{n} {thing}" + ("" if n == 1 else "s")
+
+
 def has_truth(df):
     """Whether a record frame carries the ground-truth columns."""
     return all(c in df.columns for c in TRUTH)

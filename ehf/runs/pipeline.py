@@ -278,6 +278,7 @@ def compare(record, filters=registry.PAPER, options=Options(), engine=ENGINE, pr
         raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+    findings = "; ".join(data.quality(record))     # what the record itself looks like
     disturbance = energy(a, options, engine)
     denominator = energy_denominator(disturbance)          # shared by every filter
     results, rows = {}, []
@@ -300,6 +301,7 @@ def compare(record, filters=registry.PAPER, options=Options(), engine=ENGINE, pr
             m[key] = value
         m["gaps"] = len(a.time.gaps)
         m["longest_gap"] = a.time.longest_gap
+        m["data_quality"] = findings
         rows.append(m)
     return stacked(t, results), pd.concat(rows, ignore_index=True), results
 
@@ -344,6 +346,7 @@ def score_record(a, filters, options, engine, catch=False):
         stopped it, or ``"failed"``), ``error`` and ``kernel_s``. Scores are NaN where the
         filter did not finish.
     """
+    findings = "; ".join(data.quality(record))     # what the record itself looks like
     disturbance = energy(a, options, engine)
     denominator = energy_denominator(disturbance)          # shared by every filter
     unscored = scoring.state_scores(a, None)
