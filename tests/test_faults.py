@@ -996,3 +996,36 @@ def test_a_stopped_filter_with_figures_still_writes_every_figure(capsys, tmp_pat
     assert rc == 3, err
     assert len(list(out.glob("*.png"))) == 6
     assert_clean(out)
+
+
+# ----------------------------------------------------------------------------- the command line
+
+def test_version_bare_help_and_global_options_after_the_command(capsys, tmp_path):
+    """Issue 23 item 9: ``ehf --version``; bare ``ehf`` prints the help; ``--debug`` after
+    the command is accepted (it was refused with exit 2); defaults shown as typed."""
+    from ehf.version import __version__
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0 and capsys.readouterr().out.strip().endswith(__version__)
+    assert main([]) == 0
+    out = capsys.readouterr().out
+    assert "COMMAND" in out and "compare" in out and "``" not in out
+    with pytest.raises(data.RecordError, match="absent.csv: no such file"):
+        main(["compare", "--debug", str(tmp_path / "absent.csv"), "--out", str(tmp_path / "o")])
+    with pytest.raises(SystemExit):
+        main(["compare", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "(default: 1/3)" in text and "(default: 0,0,0,5.76,4.64,2.68)" in text
+
+
+@pytest.mark.parametrize("args", [("--gamma", "abc"), ("--x0", "1,2"), ("--no-such-option",)],
+                         ids=["gamma-abc", "x0-two-numbers", "unknown-option"])
+def test_a_command_line_it_cannot_read_exits_2_as_documented(capsys, tmp_path, args):
+    """Issue 23 item 10: argparse's usage errors exit 2, as the help's epilog says; an
+    input, file or parameter error found while checking exits 1."""
+    with pytest.raises(SystemExit) as info:
+        main(["compare", *args, "--out", str(tmp_path / "o")])
+    assert info.value.code == 2 and "error:" in capsys.readouterr().err
+    from ehf.apps import cli
+    assert "2 for a command line it cannot read" in cli.COMPARE_EPILOG
+    assert main(["compare", "--gamma", "-1", "--out", str(tmp_path / "o")]) == 1

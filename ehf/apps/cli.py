@@ -29,6 +29,7 @@ Exit status: 0 when every filter ran to the end; 3 when some filter stopped (it 
 or Eq. 15 failed under --infeasible raise): its rows up to that step are kept, the other
 filters ran to the end, and metrics.csv says why (status, stopped_step, stopped_t);
 1 for an input, file or parameter error (one line; --debug shows the traceback);
+2 for a command line it cannot read (an unknown option, a value that is not a number);
 130 on Ctrl-C, 143 on SIGTERM and 129 on SIGHUP, with --out as it was or whole."""
 #: Exit status of compare when some filter stopped before the end of the record.
 EXIT_STOPPED = 3
@@ -42,9 +43,22 @@ class _Help(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpF
 
     def _get_help_string(self, action):
         if action.default is None or action.default is argparse.SUPPRESS or \
-                action.default is False:
+                action.default is False or "(default" in (action.help or ""):
             return action.help
-        return super()._get_help_string(action)
+        return f"{action.help} (default: {_as_typed(action.default)})"
+
+
+def _as_typed(value):
+    """A default as a user would type it: 1/3 for gamma's, numbers comma-separated, 'off'."""
+    if isinstance(value, float):
+        if math.isinf(value):
+            return "off"
+        if abs(value - 1 / 3) < 1e-15:
+            return "1/3"
+        return f"{value:.6g}"
+    if isinstance(value, (list, tuple)):
+        return ",".join(_as_typed(v) for v in value)
+    return str(value)
 
 
 def _floats(text, n, name):
@@ -76,12 +90,29 @@ def _gate(text):
                                          f"got {text!r}") from None
 
 
+DESCRIPTION = """Extended H-infinity filters for CBERS-2 attitude estimation: the paper's EKF, EHF and
+SOEHF (and more) on a record, simulated records, Monte Carlo campaigns and an explorer.
+Run 'COMMAND --help' for a command's options."""
+#: Usage errors (an unknown option, a value that is not a number) exit with argparse's 2.
+EXIT_USAGE = 2
+
+
 def _parser(prog="python -m ehf"):
-    p = argparse.ArgumentParser(prog=prog, description=__doc__, epilog=EPILOG,
+    from ehf.version import __version__
+
+    p = argparse.ArgumentParser(prog=prog, description=DESCRIPTION, epilog=EPILOG,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--debug", action="store_true",
-                   help="show the traceback of an error instead of its one-line message")
-    sub = p.add_subparsers(dest="command", required=True)
+    debug_help = "show the traceback of an error instead of its one-line message"
+    p.add_argument("--debug", action="store_true", help=debug_help)
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    # --debug after the command too (ehf compare --debug x.csv): each command has it, with
+    # no default of its own, so that the one given before the command is kept.
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                        help=debug_help)
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    _add_parser = sub.add_parser
+    sub.add_parser = lambda *a, **k: _add_parser(*a, parents=[common], **k)
 
     c = sub.add_parser("compare", epilog=COMPARE_EPILOG, formatter_class=_Help,
                        help="run EKF, EHF and SOEHF side by side on a record",
@@ -162,7 +193,9 @@ def _parser(prog="python -m ehf"):
                        help="serve the gamma/eta/xi explorer as a web page (127.0.0.1 only)",
                        description="Serve the explorer (ehf.apps.explorer) as a web page with Voilà, "
                                    "without JupyterLab, on 127.0.0.1 with a token; open the "
-                                   "printed address in a browser. Ctrl-C stops it (exit 0).")
+                                   "printed address in a browser. Ctrl-C stops it (exit 0). "
+                                   "Needs voila: pip install -r environment.txt (or the "
+                                   "package's 'explore' extra, pip install 'ehf[explore]').")
     e.add_argument("--port", type=int, default=0, help="port to listen on (0: a free one)")
     e.add_argument("--token", default=None,
                    help="the token the page asks for (default: a new random one)")
@@ -184,7 +217,8 @@ ehf.runs.options.Options fields (eta, xi, gate, ...); command-line values overri
 
 Exit status: 0 when every run of the campaign is stored and ran to the end; 3 when some
 run diverged or failed (stored with its reason); 1 for an input, store or connection
-error; 130 when interrupted (every finished run is stored: run again to resume)."""
+error; 2 for a command line it cannot read; 130 when interrupted, 143 on SIGTERM
+(every finished run is stored: run again to resume)."""
 #: The keys a campaign's --spec file may hold (the command-line names, and [options]).
 SPEC_KEYS = ("store", "scenario", "filters", "gamma", "S_bar", "infeasible", "seeds",
              "duration", "workers", "scheduler", "engine", "options")
@@ -196,8 +230,8 @@ def _campaign_parser(sub, scenarios):
                        description="Run scenarios x filters x gamma x S_bar x seeds of simulated "
                                    "records on a Dask cluster and store every run's metrics "
                                    "(ehf.studies.campaign); print a summary per configuration.")
-    k.add_argument("--store", help="result store folder (created if absent; an existing one "
-                                   "is resumed)")
+    k.add_argument("--store", help="required (here or as store in --spec): the result store "
+                                   "folder, created if absent; an existing one is resumed")
     k.add_argument("--spec", help="TOML file with the campaign (see below)")
     k.add_argument("--scenario", nargs="+", metavar="NAME",
                    help=f"scenarios, of {', '.join(scenarios)} (default: default)")
@@ -593,7 +627,11 @@ class _ReaderMayLeave:
 def main(argv=None):
     prog = "python -m ehf" if sys.argv[0].endswith("__main__.py") else "ehf"
     argv = _join_negative_values(sys.argv[1:] if argv is None else argv)
-    args = _parser(prog).parse_args(argv)
+    parser = _parser(prog)
+    args = parser.parse_args(argv)
+    if args.command is None:                     # bare `ehf`: what it can do
+        parser.print_help()
+        return 0
     stdout, sys.stdout = sys.stdout, _ReaderMayLeave(sys.stdout)
     try:
         with stop_signals():
