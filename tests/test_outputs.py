@@ -332,38 +332,8 @@ def default_sigint():
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-@pytest.mark.parametrize("with_previous", [True, False])
-def test_sigint_during_a_run_leaves_the_previous_output_or_nothing(tmp_path, with_previous):
-    out, marker = tmp_path / "out", tmp_path / "marker"
-    before = previous_run(out) if with_previous else None
-    proc = subprocess.Popen([sys.executable, "-c", SLOW_WRITER, str(out), str(marker)],
-                            cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            start_new_session=True, preexec_fn=default_sigint)
-    try:
-        deadline = time.monotonic() + 60
-        while not (marker.exists() and marker.read_text()):
-            assert proc.poll() is None, proc.communicate()[1].decode()
-            assert time.monotonic() < deadline, "the writer never reached its marker"
-            time.sleep(0.01)
-        tmp = Path(marker.read_text())
-        assert tmp.is_dir() and len(list(tmp.iterdir())) >= 6  # a run is half-way
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    assert proc.returncode in (-signal.SIGINT, 1) and b"KeyboardInterrupt" in err, err.decode()
-    assert not tmp.exists()
-    assert sorted(p.name for p in tmp_path.iterdir()) == (["marker", "out"] if with_previous
-                                                          else ["marker"])
-    if with_previous:
-        assert snapshot(out) == before
-
-
 STOPPED_WRITER = "from ehf.apps import cli\nwith cli.stop_signals():\n" + textwrap.indent(
-    SLOW_WRITER.replace("import sys, time", "import sys, time"), "    ")
+    SLOW_WRITER, "    ")
 
 
 def _stop_half_way(tmp_path, script, signum):
@@ -380,13 +350,28 @@ def _stop_half_way(tmp_path, script, signum):
             assert proc.poll() is None, proc.communicate()[1].decode()
             assert time.monotonic() < deadline, "the writer never reached its marker"
             time.sleep(0.01)
+        tmp = Path(marker.read_text())
+        assert tmp.is_dir() and len(list(tmp.iterdir())) >= 6  # a run is half-way
         proc.send_signal(signum)
         _, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
-    return proc.returncode, err.decode(), Path(marker.read_text())
+    return proc.returncode, err.decode(), tmp
+
+
+@pytest.mark.parametrize("with_previous", [True, False])
+def test_sigint_during_a_run_leaves_the_previous_output_or_nothing(tmp_path, with_previous):
+    out = tmp_path / "out"
+    before = previous_run(out) if with_previous else None
+    code, err, tmp = _stop_half_way(tmp_path, SLOW_WRITER, signal.SIGINT)
+    assert code in (-signal.SIGINT, 1) and "KeyboardInterrupt" in err, err
+    assert not tmp.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == (["marker", "out"] if with_previous
+                                                          else ["marker"])
+    if with_previous:
+        assert snapshot(out) == before
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP], ids=["TERM", "HUP"])
