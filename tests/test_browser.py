@@ -448,3 +448,24 @@ def test_the_server_ends_with_its_parent_even_killed_outright(tmp_path):
 def tempfile_dir():
     import tempfile
     return tempfile.gettempdir()
+
+
+def test_the_servers_token_is_not_in_the_process_list():
+    """Issue 23 item 16: the token went on Voila's command line, which every local user can
+    read (ps); it now comes from a config file in the server's own 0700 folder, and the
+    page still asks for it."""
+    import http.client
+    import psutil
+    from ehf.apps import served
+    with served.Server() as server:
+        for p in [psutil.Process(server.process.pid),
+                  *psutil.Process(server.process.pid).children(recursive=True)]:
+            assert server.token not in " ".join(p.cmdline())
+        config = Path(server.log_path).parent / "config"
+        assert oct(config.stat().st_mode & 0o777) == oct(0o700)
+        for path, wanted in (("/", 302), (f"/?token={server.token}", 200)):
+            conn = http.client.HTTPConnection("127.0.0.1", server.port, timeout=60)
+            conn.request("GET", path)
+            status = conn.getresponse().status
+            conn.close()
+            assert status == wanted, (path, status)

@@ -166,11 +166,18 @@ class Server:
         folder = Path(self._folder.name)
         app = _write_app(folder)
         self.log_path = folder / "voila.log"
-        env = dict(os.environ, JUPYTER_RUNTIME_DIR=str(folder / "runtime"))
+        # The token goes in a config file of this folder (0700, the user's own), not on the
+        # command line, where every local user could read it in the process list.
+        config = folder / "config"
+        config.mkdir(mode=0o700)
+        with atomic_file(config / "voila.json") as fh:
+            fh.write(json.dumps({"Voila": {"token": self.token}}).encode())
+        env = dict(os.environ, JUPYTER_RUNTIME_DIR=str(folder / "runtime"),
+                   JUPYTER_CONFIG_DIR=str(config))
         with open(self.log_path, "w") as log:
             self.process = subprocess.Popen(
                 [sys.executable, "-m", "voila", str(app), "--no-browser",
-                 f"--port={self.port}", f"--Voila.ip={HOST}", f"--Voila.token={self.token}",
+                 f"--port={self.port}", f"--Voila.ip={HOST}",
                  "--Voila.port_retries=0", "--VoilaConfiguration.show_tracebacks=True"],
                 stdout=log, stderr=subprocess.STDOUT, cwd=folder, env=env,
                 start_new_session=True,      # its own process group: stopped with its kernels
