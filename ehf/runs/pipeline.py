@@ -346,7 +346,6 @@ def score_record(a, filters, options, engine, catch=False):
         stopped it, or ``"failed"``), ``error`` and ``kernel_s``. Scores are NaN where the
         filter did not finish.
     """
-    findings = "; ".join(data.quality(record))     # what the record itself looks like
     disturbance = energy(a, options, engine)
     denominator = energy_denominator(disturbance)          # shared by every filter
     unscored = scoring.state_scores(a, None)
