@@ -27,13 +27,13 @@ practitioner would use, and judged by what an H∞ filter promises?
   half of its own whole-record γ limit.
 
 **The records.** 30 seeded records per scenario (seeds 5000–5029), each 900 s of the orbit's sunlit pass (from 1300 s after the
-ascending node; the DSS come into view about 150 s in), scored over 450–900 s. They are short so that the notebook needs about 90 s of
-CPU time (`ehf.studies.ladder`'s docstring). Every filter runs on every record; the UKF runs compiled, as the others do (`ehf.filters.ukf.compiled_loop`).
+ascending node; a sun sensor sees the sun long before the scored half, as printed below), scored over 450–900 s. They are short so
+that the whole ladder runs in this notebook (`ehf.studies.ladder`'s docstring gives its CPU time). Every filter runs on every record; the UKF runs compiled, as the others do (`ehf.filters.ukf.compiled_loop`).
 
 **The scenarios.** `default`; `stress` (2° initial errors, 15× the bias drift, a DSS outage, outliers, a DSS misalignment);
 `large_yaw` (30° of true yaw; every filter is told its yaw is unknown, P0's yaw σ = 30°); `slew` (a 40° yaw slew over 5 minutes, at
 500–800 s of the record, which the gyros see); and the five misspecified ones (`noise3x`, `heavy_tails`, `arw3x`, `bias_ramp`,
-`misaligned`: `ehf.models.cbers2.simulate.MISSPECIFIED`).
+`misaligned`: `ehf.studies.ladder.MISSPECIFIED`).
 
 **The scores.**
 - RMSE and maximum error against truth, per block (attitude in deg, biases in deg/h).
@@ -51,7 +51,11 @@ from ehf.runs.options import Options
 N = 30
 lad = L.run(n_runs=N)
 runs = lad.runs.groupby(["scenario", "variant"], sort=False).size().unstack("variant")
-print(f"records of {L.DURATION:.0f} s from {L.START:.0f} s into the orbit; runs per scenario and rung:")
+from ehf.models.cbers2 import simulate as sim
+first = sim.simulate(L.window(sim.DEFAULT), seed=L.BASE_SEED)
+first_sun = first.loc[first.dss1.notna() | first.dss2.notna(), "t"].iloc[0] - first.t.iloc[0]
+print(f"records of {L.DURATION:.0f} s from {L.START:.0f} s into the orbit; a sun sensor first sees the sun {first_sun:.0f} s "
+      f"into the first default record; runs per scenario and rung:")
 runs.fillna(0).astype(int)
 """),
     code("""
@@ -276,43 +280,85 @@ for S in L.S_BARS:
         print(f"aehf|{S} vs ehf|{S}, {block} rmse: median ratio {r['ratio'].min():.4g} to {r['ratio'].max():.4g} "
               f"over {len(r)} scenarios")
 """),
+    md("**The numbers the answers read** that the printouts above do not give, computed from the same runs:"),
+    code("""
+# The numbers the answers below read that the printouts above do not give, each computed here from the ladder and the sweeps.
+every = pd.concat([L.error_table(lad, b, v).assign(block=b, value=v)
+                   for b in ("attitude", "bias") for v in ("rmse", "max_error")], ignore_index=True)
+euler = [v for v in runs.columns if v != "mekf"]             # every rung on the Euler-angle model
+h = every[every.variant.str.endswith("|attitude")]
+print(f"H∞ rungs |attitude against the EKF: median paired ratios {h.ratio.min():.4g} to {h.ratio.max():.4g} "
+      f"(every scenario, block and score)")
+h = every[every.variant.str.endswith("|identity") & (every.block == "bias") & (every.value == "rmse")]
+worse, top = h[h.low > 1], h.loc[h.ratio.idxmax()]
+print(f"H∞ rungs |identity against the EKF, bias RMSE: significantly worse in {worse.scenario.nunique()} of "
+      f"{h.scenario.nunique()} scenarios; the largest median ratio {top.ratio:.3g}, in {top.scenario}")
+cells = alone = 0              # cells where a SOEHF rung beats a filter by more than 1 %, and where the EKF does not too
+for soehf in [v for v in runs.columns if v.startswith("soehf")]:
+    for other in [v for v in runs.columns if not v.startswith("soehf") and v != "ekf"]:
+        won = L.better(lad, soehf, other, margin=0.01)
+        ekf_won = L.better(lad, "ekf", other, margin=0.01)
+        cells += len(won)
+        alone += len(won.merge(ekf_won, on=["scenario", "block", "value"], how="left", indicator=True)
+                     .query("_merge == 'left_only'"))
+print(f"cells where a SOEHF rung beats another filter by more than 1 %: {cells}; of them, cells where the EKF does not "
+      f"beat that filter by more than 1 % as well: {alone}")
+st = sweeps["stress"]
+one = st[st.rung == "ekf Q x1"].iloc[0]
+print("stress, the EKF's other Q scales against Q x1: " + "; ".join(
+    f"x{r.Q_scale:g} attitude {r.attitude_rmse / one.attitude_rmse - 1:+.2%}, bias {r.bias_rmse / one.bias_rmse - 1:+.2%}"
+    for r in st.itertuples() if r.rung.startswith("ekf") and r.Q_scale != 1))
+largest = every[(every.block == "attitude") & (every.value == "max_error")].pivot(
+    index="scenario", columns="variant", values="median")
+whole = nees[nees.block == "all"].pivot(index="scenario", columns="variant", values="mean_nees")
+for s in ("large_yaw", "slew"):
+    print(f"{s}: median largest attitude error {largest.loc[s, euler].min():.3g} to {largest.loc[s, euler].max():.3g} deg "
+          f"for the Euler-angle rungs, {largest.loc[s, 'mekf']:.3g} deg for the MEKF (the EKF's on the default records: "
+          f"{largest.loc['default', 'ekf']:.3g} deg); mean NEES {whole.loc[s, euler].min():.3g} to "
+          f"{whole.loc[s, euler].max():.3g} against the MEKF's {whole.loc[s, 'mekf']:.3g}")
+near = every[(every.variant == "mekf") & every.scenario.isin(["default", *L.MISSPECIFIED])]
+print(f"MEKF against the EKF near zero attitude (default and the misspecified scenarios): median paired ratios "
+      f"{near.ratio.min():.4g} to {near.ratio.max():.4g} (every block and score)")
+"""),
     md(r"""
-**In words** (the numbers are those printed above):
+**In words** (every result quoted here is printed above; the only numbers typed are definitions):
 
-- **The SOEHF beats no filter by more than 1 % that the EKF does not beat as well.**
-  - At half the γ limit, both H∞ filters are the EKF to within a few percent. With S̄ = attitude they are within 1 % of it on
-    either side. With S̄ = I their bias errors are significantly *worse* than the EKF's in most scenarios, by up to 20 % in the slew.
+- **The SOEHF beats no filter by more than 1 % that the EKF does not beat as well** (the count in the cell above).
+  - At half the γ limit the H∞ filters stay near the EKF. With S̄ = attitude, every paired ratio to the EKF lies in the narrow
+    range printed first in the cell above, on both sides of 1. With S̄ = I their bias errors are significantly *worse* than the
+    EKF's in most scenarios (the second line of the cell above gives the count and the worst scenario).
   - The SOEHF beats the MEKF's gyro biases on the stress record, but the EKF does too: that is where the MEKF is worse than the
-    EKF (below).
-  - The second-order terms change nothing measurable: the SOEHF and the first-order EHF agree to a hundredth of a percent.
+    EKF (the MEKF printout).
+  - The second-order terms change nothing measurable: the SOEHF and the first-order EHF agree to the share printed at the end of
+    the SOEHF verdict.
   - Where the MEKF wins (large initial error, slew, the stress record's attitude), no H∞ rung comes near it. They share the EKF's
     small-angle model and its failure.
-- **The a-posteriori EHF is the EHF here**, to the ratios printed above: at these small γ both gains are the Kalman gain to within
-  a fraction of a percent. Its advantage is the theorem (Eq. 15 suffices, on linear models, for its filtered estimate), not these
-  records.
-- **The H∞ bound is vacuous here.** Every run's J is below 1/γ, by more than three orders of magnitude: a γ at which these
-  filters run at every step is so small that the bound says nothing about these records. It is not a theorem either: the a-priori
-  condition held at every step, but the EHF and SOEHF are nonlinear filters, for which no theorem bounds J, and 30 random records
-  are no worst-case test. That the EKF's realised J is often the smaller is what a Kalman filter does on near-Gaussian records, and no
-  evidence either way about the H∞ filters' worst case.
+- **The a-posteriori EHF is the EHF here**, to the ratios printed above: at these small γ both gains stay close to the Kalman
+  gain. Its advantage is the theorem (Eq. 15 suffices, on linear models, for its filtered estimate), not these records.
+- **The H∞ bound is vacuous here.** Every run's J is below 1/γ, and the energy verdict's largest J·γ says by how much: a γ at
+  which these filters run at every step is so small that the bound says nothing about these records. It is not a theorem
+  either: the a-priori condition held at every step, but the EHF and SOEHF are nonlinear filters, for which no theorem bounds
+  J, and 30 random records are no worst-case test. That the EKF's realised J is often the smaller is what a Kalman
+  filter does on near-Gaussian records, and no evidence either way about the H∞ filters' worst case.
 - **An H∞ filter at a feasible γ is no more than an EKF with another Q.**
   - Where Q is wrong (`arw3x`: gyro noise 3× the assumed), the H∞ filters are the EKF, and a larger Q beats them on both attitude
     and bias RMSE.
   - Where R is wrong (`noise3x`), a smaller Q beats them on both.
-  - On the stress record, no swept Q beats them on both. But their margin over the EKF is below 1 % in attitude and 0.1 % in
-    bias, while Q × 3 buys about 8 % in bias for 1 % in attitude. That is the same trade as γ's, only larger.
+  - On the stress record no swept Q beats them on both. But their margin over the EKF at Q × 1 is small in both (printed under
+    the sweep), and much smaller in bias than what Q × 3 buys there for a small loss in attitude (both printed in the cell above).
 - **The MEKF matters where the attitude is not small.**
-  - From 30° of initial yaw, every Euler-angle filter (EKF, UKF, EHF, SOEHF alike) ends with up to about 2° of error once the DSS
-    come into view. Their Eq. 17 is a first-order sun vector, and 30° is not small. The MEKF converges to the noise level.
-  - Through a 40° slew the same happens: the Euler filters' errors grow to a large part of a degree, while the MEKF's stay at the
-    noise level.
+  - From 30° of initial yaw, every Euler-angle filter (EKF, UKF, EHF, SOEHF, AEHF alike) still has large attitude errors in the scored
+    half, long after the DSS have come into view: their Eq. 17 is a first-order sun vector, and 30° is not small. The MEKF's
+    largest errors are those of the EKF on the default records, the noise level (the cell above).
+  - Through a 40° slew the same happens (the slew line of the cell above).
   - On the stress record's 2° offsets, the MEKF's attitude errors are smaller than the EKF's, but its gyro-bias errors are larger.
-  - Near zero attitude (the default and the misspecified scenarios) it is the EKF to within a fraction of a percent, as it must be.
+  - Near zero attitude (the default and the misspecified scenarios) it is the EKF, to the narrow range printed in the cell above.
   - The UKF does not help. It carries the same small-angle model, and with α = 10⁻³ its sigma points see the same linearisation.
 - **P is honest only where the model is.**
   - Every Kalman filter's NEES lies in its band on the default, the heavy-tailed and the bias-ramp records.
   - Where the truth leaves the model (3× noise, 3× gyro noise, the misalignment, the stress record), every filter's P is
     overconfident, by similar factors.
-  - The MEKF's P stays honest through the large yaw and the slew, where the Euler filters' NEES is in the thousands.
+  - The MEKF's P stays honest through the large yaw and the slew, where the Euler-angle filters' NEES is far above its band (the
+    cell above).
 """),
 ]
