@@ -117,15 +117,15 @@ print(f"the bound 1/γ falls below the Kalman filter's worst case {kalman:.3g} a
 """),
     md(r"""
 **What to notice:** the worst case of every H∞ filter (red dots) stays under its bound 1/γ (black), and it gets close to the
-bound as γ grows. The Kalman filter has a worst case too (blue line, 2.41). For γ below about 0.41 (the black diamond) the bound
-1/γ is above it: the promise is true but says nothing the Kalman filter does not already deliver. Above it, the H∞ filters buy a
+bound as γ grows. The Kalman filter has a worst case too (blue line; its value is printed above). For γ below the black
+diamond, where 1/γ equals that worst case (the γ printed above), the bound 1/γ is above it: the promise is true but says nothing the Kalman filter does not already deliver. Above it, the H∞ filters buy a
 smaller worst case, and pay with a larger J₁ under Gaussian noise (the dashed line): on such records the Kalman filter has the
 smallest realised J₁, as it should. **A realised J₁ on random records is therefore no test of an H∞ filter**; only the worst case
 is.
 
 Every γ in the figure meets the condition of the promise: the a-priori condition at every step (printed above). The promise is
 about the *predicted* estimate $\hat x_k$, made before $y_k$ (the README's section "What the H∞ promise needs, tested" gives a
-model where Eq. 15 holds at every step and the worst case is 13.5 times the bound, and one where the filtered estimate breaks it).
+model where Eq. 15 holds at every step and the worst case is many times the bound, and one where the filtered estimate breaks it).
 """),
     md(r"""
 ## 2 · The first step of the game, for a scalar state
@@ -175,8 +175,8 @@ for _, row in game.iterrows():
           f"{row.xhat1_package:.4g} (formula {row.xhat1:.4g}); J_max = {row.J_max:.4g} against 1/γ = {row.bound:.3g}: {promise}")
 """),
     md(r"""
-**What to notice:** the estimate moves with γ: at γ = 1.5 the package's EHF returns $\hat x_1 = 2.0$, four times the Kalman
-estimate, and at γ = 1.9 it returns 10, ten times the measurement. Over the whole range 1 ≤ γ < 2 the filter runs and Eq. 15
+**What to notice:** the estimate moves with γ: the package's $\hat x_1$ is the formula's $1/(2 - \gamma)$ at every γ it
+runs, and at γ = 1.5 and 1.9 it lies beyond the measurement y = 1 itself, by more the nearer γ is to 2 (printed above). Over the whole range 1 ≤ γ < 2 the filter runs and Eq. 15
 holds, while the exact worst case, $J_{max} = ps = 1$, is above the bound 1/γ. This is the smallest case of the workbook's finding
 (`ehf/studies/guarantee.py`): **Eq. 15 is necessary for the recursion, the a-priori condition is what the promise needs.**
 """),
@@ -257,8 +257,9 @@ $$P_{k+1}^{-1} = \underbrace{P_k^{-1} + H_k^TR^{-1}H_k}_{\text{the Kalman inform
 **Each step of Eq. 12 is the Kalman information update minus γS̄**, and Eq. 15 is the condition that what is left,
 $P_{k+1}^{-1}$, is still positive definite. A measurement adds $H^TR^{-1}H$; every step, measured or not, removes $\gamma\bar S$.
 So Eq. 15 fails once γS̄ has removed more than the measurements (and $P_0^{-1}$) have added, in some direction of the state.
-(The a-priori condition, $P_k^{-1} - \gamma\bar S > 0$, is the same sum one measurement earlier; here it fails one step before
-Eq. 15 does.) With $Q \neq 0$ or $F \neq I$ the bookkeeping is no longer a plain sum, but the mechanism is the same.
+(The a-priori condition, $P_k^{-1} - \gamma\bar S > 0$, is the same sum without step k's measurement: on a step without
+one the two conditions are the same, and on a measured step the a-priori condition fails first. The runs below fail in an
+outage, so both fail at the same step, as printed.) With $Q \neq 0$ or $F \neq I$ the bookkeeping is no longer a plain sum, but the mechanism is the same.
 
 The example: a constant, $x_{k+1} = x_k$, measured directly with $r = 4$, so each measurement adds $1/r = 0.25$ to the
 information. Its sensor is off from step 20 to step 60. Before running the filter we can predict the information
@@ -285,13 +286,16 @@ for gamma in (0.05, 0.095, 0.13, 0.27):
                    f"{run['exact_failure']}, where the information is {float(run['exact_smallest']):+.3g}) and the "
                    f"filter stopped at step {run['observed_failure']} (observed)")
     agree = "agree to rounding (within 1e-12)" if gap < 1e-12 else f"differ by {gap:.2g}"
-    print(f"γ = {gamma}: {outcome}; predicted and observed information {agree}.")
+    prior = np.flatnonzero(run["predicted"][:-1] - gamma <= 0)      # the a-priori condition P_k^-1 - γs > 0, s = 1
+    prior = f"first fails at step {prior[0]}" if prior.size else "holds at every step"
+    print(f"γ = {gamma}: {outcome}; predicted and observed information {agree}; the a-priori condition {prior}.")
 """),
     md(r"""
 **What to notice:** the filter's $1/P_k$ (red dots) lies on the predicted line, and it stops exactly at the predicted step.
 During the outage the information falls by γs every step, because nothing is adding any. At small γ the information banked
-before the outage lasts through it (at γ = 0.095 with 0.3 to spare); at γ = 0.13 it does not. Above $\gamma = 1/r = 0.25$ even the measured steps lose
-information, and the filter fails before the outage begins.
+before the outage lasts through it (at γ = 0.095 with the margin printed above); at γ = 0.13 it does not. Above $\gamma = 1/r = 0.25$ even the measured steps lose
+information: the outage begins with less than the starting information, and the filter fails soon after it begins (γ = 0.27
+above).
 
 This is the whole story of the CBERS-2 filters at the paper's γ (section 8): before the sun sensors see the sun, one combination
 of the state (the roll-axis gyro bias together with yaw) gains almost no information per step, and γS̄ removes more than that.
@@ -459,20 +463,21 @@ print(f"δψ = δεx / (3600 ω₀) predicts the direction (ψ {unit[0]:.3f}, ε
 """),
     md(r"""
 **What to notice:**
-- **The sun sensors carry the information.** Before the sun windows (the first 24 min) only the Earth sensors (roll, pitch)
+- **The sun sensors carry the information.** Before the sun windows (printed above the figure) only the Earth sensors (roll, pitch)
   measure, and the largest γ is lowest. Once the DSS see the sun it rises by orders of magnitude and keeps rising after they stop,
   while the information banked in the window lasts.
-- **What drains is one combination of yaw and the roll-axis bias**, not yaw alone (the next cell). The Earth sensors do see yaw,
+- **What drains is one combination of yaw and the roll-axis bias**, not yaw alone (the cell above). The Earth sensors do see yaw,
   through the orbit rate: the roll rate contains $\omega_0\sin\psi$. But a yaw error $\delta\psi$ and a roll-axis bias error
   $\delta\varepsilon_x = 3600\,\omega_0\,\delta\psi$ (deg/h) leave the roll rate unchanged, so nothing before the sun tells them
   apart. (In the first minutes the yaw-axis bias εz is mixed in too; by step 1500 it has mostly left.)
 - **The weakest direction keeps its starting information.** Its eigenvalue stays near 4 = 1/P₀ (P₀ = 0.5² in every state)
-  until the sun is seen, while yaw's own P falls tenfold in the first four minutes: yaw is measured, the combination is not.
-- **The per-step largest γ is not the limit of a run.** With the EKF's P (γ = 0) the smallest per-step value is in the
-  single digits, yet a run at γ = 0.0015 fails before the first sun window. Running γ changes P itself: each step removes γS̄
+  until the sun is seen, while yaw's own P falls by the factor printed above by step 500: yaw is measured, the combination is
+  not.
+- **The per-step largest γ is not the limit of a run.** With the EKF's P (γ = 0) the smallest per-step value (printed above) is
+  far above 0.0015, yet a run at γ = 0.0015 fails before the first sun window. Running γ changes P itself: each step removes γS̄
   (section 4), the information in that direction drains, the per-step largest γ of *that* run falls, and when it meets the γ being run,
-  Eq. 15 fails. The largest γ a whole run survives (`ehf.gamma_limit`, by bisection over whole runs) is the honest limit; the
-  README gives it for this record.
+  Eq. 15 fails. The largest γ a whole run survives (`ehf.gamma_limit`, by bisection over whole runs) is the honest limit;
+  notebook 3, section 2, computes it for this record and predicts it from the drain.
 - **The paper's γ = 1/3** is below the EKF's curve, but more than two hundred times the γ = 0.0015 that already fails; its run
   drains the information within seconds and stops (printed above). Under the default policy `"guard"` the filters take
   EKF steps there instead (notebook 2).
@@ -501,26 +506,27 @@ for sigma in (0.05, 0.5, 1.0):
 """),
     md(r"""
 **What to notice:** at σ = 0.5 rad the first-order prediction is visibly off and the second-order one nearly removes the error.
-At σ = 0.05 rad the first-order error is already below 0.001, because it grows with σ²; on CBERS-2 the attitude uncertainty is
-smaller still, hundredths of a degree. Second order matters only when the uncertainty is large compared with the curvature's scale.
+At σ = 0.05 rad the first-order error is already small (printed above), because it grows with σ²; on CBERS-2 the attitude
+uncertainty is far smaller still (notebook 2 prints the attitude errors). Second order matters only when the uncertainty is large compared with the curvature's scale.
 
 So how large are the terms on CBERS-2? The next cell runs the SOEHF at the paper's parameters through the shipped record with the
 reference engine, step by step, and evaluates the DSS trace terms with the $\bar P_k$ the filter actually carries. For scale, the
 same terms are computed with $P_k$ in place of $\bar P_k$: that is what a Gaussian second-order filter would add.
 """),
     code("""
+from ehf.models.cbers2 import NOISE
 sizes = T.second_order_sizes(record, Options(), every=2)
 T.plot_second_order_sizes(sizes, windows)
 plt.show()
 for dss in ("dss1", "dss2"):
     print(f"while {dss.upper()} sees the sun, its largest term is {sizes[f'h_pbar_{dss}'].abs().max():.2g}° with the SOEHF's P̄ "
-          f"and {sizes[f'h_P_{dss}'].abs().max():.2g}° with P; the DSS noise is 0.05°")
+          f"and {sizes[f'h_P_{dss}'].abs().max():.2g}° with P; the DSS noise is {NOISE['dss_sigma']}°")
 print(f"the largest term of the state prediction: {sizes.f_pbar_max.max():.2g} with P̄, {sizes.f_P_max.max():.2g} with P "
       f"(deg or deg/h per step)")
 """),
     md(r"""
 **What to notice:** the DSS trace terms are far below the DSS noise along the whole record, with the SOEHF's $\bar P$ and even
-with $P$ in its place; the terms of the state prediction are smaller still. The attitude errors are hundredths of a degree, and
+with $P$ in its place; the terms of the state prediction are smaller still. The attitude errors are small (notebook 2 prints them), and
 the trace terms grow with the square of the uncertainty, so they are second order in a very small number. That is
 why the SOEHF and the EHF give practically the same estimates in notebooks 2 and 4, and it is also why Eqs. 13–14's parameters
 η and ξ, which only shape $\bar P$, change little: η sets how long $\bar P$ remembers (1/(1 − η) steps, seconds at 2 Hz), and
@@ -591,8 +597,9 @@ for gamma in (0.1, 0.2, 0.3):
 k = 59: $1 + 5 - 60\gamma > 0$, so γ < 0.1. (b) At γ = 0.16 the information is $1 + 20 \cdot 0.09 = 2.8$ when the outage begins;
 it loses 0.16 a step, $2.8 - 0.16\,j \le 0$ first at $j = 18$, the 18th outage step: step 37. (c) At γ = 0.1, 0.2 and 0.3 the
 information lands *exactly* on zero (at steps 59, 29 and 19 in exact arithmetic). Whether a floating-point sum, or the filter,
-then sees zero or a tiny positive number is decided by rounding: at γ = 0.2 both say step 30, because the float sum leaves
-+2.2e-16. A predict-then-observe check on such values agrees by luck, not by the mathematics.
+then sees zero or a tiny positive number is decided by rounding: where the float sum leaves a tiny positive number, the
+prediction and the filter both say one step later than exact arithmetic (the check cell prints the float sums). A
+predict-then-observe check on such values agrees by luck, not by the mathematics.
 </details>
 
 4. **What γ buys.** In section 5, why can γ not reach 1?
@@ -617,7 +624,7 @@ weaker, filter.
 </details>
 
 6. **Change S̄.** On the angle + bias model of section 7 (deg and deg/h), weight the bias a hundred times less than the angle,
-   $\bar S = \mathrm{diag}(1, 0.01)$. Will the a-priori limit be near the "I" row's 0.0141 or near the "angle only" row's 1? Predict,
+   $\bar S = \mathrm{diag}(1, 0.01)$. Will the a-priori limit be near the "I" row's or near the "angle only" row's? Predict,
    then compute it with `ehf.studies.guarantee.gamma_limits`.
 """),
     code("""
@@ -634,8 +641,8 @@ print(f"(Eq. 15's limit is {eq15:.3g}; the bias-only limit divided by the bias w
     md(r"""
 <details><summary>Answer</summary>
 
-About 1, the angle-only limit. Weighting the bias by 0.01 multiplies its own limit by 100, from 0.0141 to 1.41, which is now above
-the angle's limit $1/P_0 = 1$ (deg⁻²), so the angle sets it. The limit of a weighted sum is set by the direction with the least
+About 1, the angle-only limit. Weighting the bias by 0.01 multiplies its own limit (the table's "bias only" row) by 100, which
+puts it above the angle's limit $1/P_0 = 1$ (deg⁻²; the check cell prints both), so the angle sets it. The limit of a weighted sum is set by the direction with the least
 information per unit of weight.
 </details>
 
@@ -661,7 +668,7 @@ value is $+3.5$.
 </details>
 
 8. **Change the model.** Make section 4's constant a slow random walk, $x_{k+1} = x_k + w_k$ with $q = 0.01$. At γ = 0.13 the
-   constant's filter stops at step 46. Will the random walk's stop earlier or later? Predict, then run (`T.outage_stop(gamma, q)`
+   constant's filter stops at the step printed in section 4. Will the random walk's stop earlier or later? Predict, then run (`T.outage_stop(gamma, q)`
    runs the package's EHF on the same record).
 """),
     code("""
@@ -676,7 +683,7 @@ print("the stop against q:", {q: T.outage_stop(0.13, q=q) for q in (0.0, 0.001, 
 
 Earlier. In information form a step is $P_{k+1}^{-1} = \big((P_k^{-1} + h^2/r - \gamma s)^{-1} + q\big)^{-1}$, which is less than
 $P_k^{-1} + h^2/r - \gamma s$: process noise removes information on top of γ, so the information banked before the outage runs out
-sooner. The package stops at step 37.
+sooner. The check cell prints where the package stops, and how the stop moves with q.
 </details>
 
 9. **Derive.** From steps 1–4 of section 3, derive the scalar Eqs. 10–12 for $F = H = 1$: show that
