@@ -64,8 +64,8 @@ plt.show()
 """),
     md(r"""
 **What to notice:** both DSS boresights lie in the $x_o$–$z_o$ plane and point away from nadir, so a DSS sees the sun only in the part
-of the orbit where the sun is above the satellite's horizon, forward of it. On the shipped record that is from about 24 to 60 minutes
-(notebook 0, section 8, reads the windows from the data). The IRES look at the Earth and measure all the time.
+of the orbit where the sun is above the satellite's horizon, forward of it. Notebook 0, section 8, reads these windows
+from the shipped record and prints them. The IRES look at the Earth and measure all the time.
 """),
     md(r"""
 ## Eq. 16: the kinematics, printed and derived
@@ -116,10 +116,11 @@ violates the printed one at first order.
 ## The discrete map, F and the Hessians
 
 The filters need $x_{k+1} = f(x_k, u_k)$. One explicit Euler step over the sample interval
-$\Delta t$ is enough: at 2 Hz the body turns about 0.03° per step. $F = \partial f/\partial x$ and the
+$\Delta t$ is enough: at 2 Hz the body turns by a small angle per step (printed below). $F = \partial f/\partial x$ and the
 Hessians are those of this discrete map. These are the first three rows of $F$:
 """),
     code("""
+print(f"at 2 Hz the orbital frame, which the body follows, turns ω₀Δt = {np.degrees(cbers2.OMEGA0 * 0.5):.3f}° per step")
 ex = d.expressions()
 ex["F"][:3, :]
 """),
@@ -186,15 +187,18 @@ diff = np.array([mc.h([0, t, 0, 0, 0, 0], s)[:2] - mp.h([0, t, 0, 0, 0, 0], s)[:
 diff = (diff + 90.0) % 180.0 - 90.0          # arctan's readings are defined up to 180 deg
 fig, ax = plt.subplots(figsize=(6, 3), constrained_layout=True)
 ax.plot(thetas, diff[:, 0], label="DSS1"); ax.plot(thetas, diff[:, 1], label="DSS2")
-ax.axhspan(-0.05, 0.05, color="0.9", label="± DSS noise (0.05°)")
+noise = cbers2.NOISE["dss_sigma"]
+ax.axhspan(-noise, noise, color="0.9", label=f"± DSS noise ({noise}°)")
 ax.set(xlabel="pitch θ [deg]", ylabel="corrected − printed [deg]",
        title=f"Eq. 17 typo: effect on the DSS angles (sun vector at {middle['t'] / 60:.0f} min)")
 ax.legend(fontsize=8); plots.add_footer(fig, "record default · ehf.models.cbers2.model, dss corrected vs printed"); plt.show()
-print(f"at θ = 1°: DSS1 differs by {diff[60, 0]:.4f}°, DSS2 by {diff[60, 1]:.4f}° (DSS noise 0.05°)")
+print(f"at θ = 1°: DSS1 differs by {diff[60, 0]:.4f}°, DSS2 by {diff[60, 1]:.4f}° (DSS noise {noise}°)")
+above = [np.abs(thetas[np.abs(diff[:, i]) > noise]).min() for i in range(2)]
+print(f"the difference exceeds the DSS noise from |θ| = {above[0]:.2f}° (DSS1) and {above[1]:.2f}° (DSS2) on this grid")
 """),
     md(r"""
-**What to notice:** both lines pass through zero almost straight, with opposite signs: the typo is a first-order error in pitch. Already at a
-few tenths of a degree of pitch it is larger than the DSS noise (the grey band), and the filter must absorb it somewhere.
+**What to notice:** both lines pass through zero almost straight, with opposite signs: the typo is a first-order error in pitch. Beyond the
+pitch printed above it is larger than the DSS noise (the grey band), and the filter must absorb it somewhere.
 """),
     md(r"""
 ## $G_k$ in Eq. 13
