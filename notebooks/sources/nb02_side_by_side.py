@@ -23,10 +23,13 @@ from ehf.models.cbers2.tuning import PAPER
 record = data.load(data.shipped("default"))
 estimates, metrics, results = compare(record)
 print(PAPER)
+from ehf.apps import teaching as T
+for name, start, end in T.sensor_windows(record):
+    print(f"{name.upper()} sees the sun from {start:.1f} to {end:.1f} min")
 """),
     md(r"""
-Two events recur in every figure below. The digital sun sensors see the sun only in part of the orbit: on this record DSS1 from about
-24 to 59 minutes and DSS2 from about 26 to 60 minutes (notebook 0, section 8, reads the windows from the data). Outside them only the
+Two events recur in every figure below. The digital sun sensors see the sun only in part of the orbit: on this record in the windows printed
+above, read from the data as in notebook 0, section 8. Outside them only the
 Earth sensors measure. They see roll and pitch, and yaw and the gyro biases only through the kinematics: the one combination they
 cannot tell apart, a yaw error with a matching roll-axis bias error, is what Eq. 15 drains (notebook 3, section 2).
 """),
@@ -37,7 +40,7 @@ for axis in range(3):
 plt.show()
 """),
     md(r"""
-**What to notice:** the EKF follows the truth on every axis. Until the sun sensors start measuring, at about 24 min, the H∞ filters
+**What to notice:** the EKF follows the truth on every axis. Until the sun sensors start measuring (the first window printed at the top), the H∞ filters
 at the paper's γ stay close to the EKF: the guard runs EKF steps almost everywhere there. From then on they switch between γ steps
 and EKF steps, their estimates chatter, and their yaw and their x and z gyro biases run far from the truth (the notes in the panels
 say how far).
@@ -49,8 +52,8 @@ plots.P_diagonal(estimates, ("eps_x", "eps_y", "eps_z"))
 plt.show()
 """),
     md(r"""
-**What to notice:** the H∞ filters' P is larger than the EKF's, not smaller. At about 24 min, when the sun sensors start measuring,
-every filter's yaw P drops; from then on the H∞ filters' P chatters, as each step is a γ step or an EKF step. Eq. 12 inflates P by
+**What to notice:** the H∞ filters' P is larger than the EKF's, not smaller. When the sun sensors start measuring (the first window
+printed at the top), every filter's yaw P drops; from then on the H∞ filters' P chatters, as each step is a γ step or an EKF step. Eq. 12 inflates P by
 construction, so a small P is not what an H∞ filter offers.
 """),
     md(r"""
@@ -258,6 +261,6 @@ pd.DataFrame(rows).T.map(lambda v: float(f"{v:.4g}"))
 - **Printed Eq. 16:** it multiplies the x and z gyro-bias errors several-fold (the table above). Its $-\omega_0\sin\psi$ is the
   wrong roll–yaw coupling, and the filter absorbs the mismatch into the biases and the yaw.
 - **Printed Eq. 17:** it degrades them too, because the pitch is never exactly zero. Notebook 1 prints how far one degree of pitch
-  moves the printed DSS angles from the corrected ones: several times the DSS noise.
+  moves the printed DSS angles from the corrected ones: more than the DSS noise.
 """),
 ]
