@@ -22,7 +22,7 @@ true errors; their scale comes from the truth and the EKF, and a filter that run
 panel. The bottom panel is the **feasibility atlas** (section 2). Below the figure are the RMSE table,
 whether Eq. 15 held at every step, at how many steps the filters ran the slider's γ, the largest γ for
 which Eq. 15 holds at every step of a whole run on this record (`ehf.gamma_limit`, by bisection over
-whole runs), and the time the update took. `python -m ehf explore` serves the same explorer as a web page,
+whole runs), Eq. 6's energy ratio J with whether any theorem bounds it, and the time the update took. `python -m ehf explore` serves the same explorer as a web page,
 without JupyterLab.
 
 Try this: start from the paper's γ = 1/3, then slide γ down until Eq. 15 holds everywhere, and watch the H∞
@@ -47,16 +47,21 @@ Image(explorer.image.value)
     md("""
 **What to notice.** In the six panels the EKF (solid blue) stays inside its ±3√P band; the H∞ filters run
 off scale (the notes in each panel say how far). In the atlas, the per-step limit sits on the slider's γ
-for the first 24 minutes: the Eq. 15 policy keeps the filter just feasible there by taking EKF steps.
+until the sun sensors first see the sun (section 2 prints when): the Eq. 15 policy keeps the filter just feasible there by taking EKF steps.
 
 ## 1. The readout, driven from code
 
-What the readout says at the paper's parameters, and after moving γ:
+What the readout says at the paper's parameters, and after moving γ. The last two columns are Eq. 6's energy ratio J of
+the predicted estimates and whether the promise J < 1/γ covers the run at all (`ehf.runs.scoring.bound_applies`: a linear
+model, γ at every step, the a-priori condition held). On CBERS-2's nonlinear model it never does, at any γ (notebook 0,
+section 3), so the readout prints no bound beside J.
 """),
     code(CHAOTIC + """
 def status(ex):
     rows = {f: {"Eq. 15 held (share)": round(v["feasible_share"], 4),
-                "ran γ (share)": round(v["nominal_share"], 4)}
+                "ran γ (share)": round(v["nominal_share"], 4),
+                "Eq. 6's J": float(f"{v['energy_ratio']:.3g}"),
+                "J < 1/γ covered": "yes" if v["bound_applies"] else "no"}
             for f, v in ex.eq15_summary().items()}
     print(f"largest γ for which Eq. 15 holds at every step of a whole EHF run: {ex.gamma_limit():.3g}")
     return pd.DataFrame(rows).T
@@ -80,7 +85,7 @@ rmse_table(explorer.metrics).map(lambda v: float(f"{v:.4g}"))
 
 The atlas draws, for each H∞ filter, the largest γ each step would allow given that run's P (log axis),
 the slider's γ (black) and each filter's whole-record limit (dashed). The shaded spans are the minutes in
-which a sun sensor sees the sun (DSS1 from about 24 to 59 min, DSS2 from about 26 to 60 min). Before and
+which a sun sensor sees the sun (the next cell prints them, read from the record). Before and
 after them only the Earth sensors measure, and they measure roll and pitch.
 
 They do see yaw, indirectly: the roll rate contains ω₀ sin ψ, the orbit rate turned by yaw. What they cannot
@@ -102,6 +107,9 @@ from ehf.runs.options import Options
 from ehf.apps import teaching as T
 from ehf.models.cbers2 import OMEGA0
 record = explorer.records["default"]
+windows = sun_windows(record)
+print("sun windows (min from the record's start):",
+      "; ".join(f"{n.upper()} " + ", ".join(f"{a:.1f} to {b:.1f}" for a, b in spans) for n, spans in windows.items()))
 weak = T.weakest_direction(record, Options(), [0, 500, 1500, 2800])
 print("(at step 0 the four unmeasured directions share the eigenvalue 1/P₀ = 4: that eigenvector is arbitrary)")
 for k, row in weak.iterrows():
@@ -110,7 +118,8 @@ for k, row in weak.iterrows():
           f"yaw's own P {row.P_psi:.3g} deg²")
 print(f"δψ = δεx / (3600 ω₀) gives the direction ψ {1 / np.hypot(1, 3600 * OMEGA0):.2f}, εx {3600 * OMEGA0 / np.hypot(1, 3600 * OMEGA0):.2f}")
 minutes = (record["t"] - record["t"].iloc[0]).to_numpy() / 60
-first_sun = min(a for spans in sun_windows(record).values() for a, _ in spans)
+first_sun = min(a for spans in windows.values() for a, _ in spans)
+last_sun = max(b for spans in windows.values() for _, b in spans)
 steps = int(np.searchsorted(minutes, first_sun))          # steps before a sun sensor sees the sun
 limit_at_start = explorer.results["ehf"].gamma_max[0]     # the run's largest feasible γ at step 0
 predicted = limit_at_start / steps
@@ -118,19 +127,20 @@ limit = pipeline.gamma_limit(record, "ehf", Options())
 k = np.arange(10, steps - 10)
 drain = -np.polyfit(k, explorer.results["ehf"].gamma_max[k], 1)[0]
 print(f"steps before the sun is seen: {steps}; largest feasible γ at the first step: {limit_at_start:.3g}")
-print(f"at γ = 1e-3 the per-step limit falls by {drain / 1e-3:.2f} γ per step in that span")
+print(f"at γ = 1e-3 the per-step limit falls by {drain / 1e-3:.2f} γ per step in that span; after the sun windows "
+      f"it is {explorer.results['ehf'].gamma_max[np.searchsorted(minutes, last_sun):].min():.3g} or more")
 print(f"predicted whole-record limit {limit_at_start:.3g} / {steps} = {predicted:.4g}; "
       f"bisection over whole runs: {limit:.4g} (ratio {predicted / limit:.2f})")
 """),
     md("""
-**What to notice.** The direction that drains is mostly the roll-axis bias, with yaw at a quarter of its
-weight, as δψ = δεx / (3600 ω₀) predicts (at step 500 the yaw-axis bias εz is still mixed in; by step 1500 it
-has mostly left); yaw's own P has fallen tenfold within four minutes. That direction
+**What to notice.** The direction that drains is mostly the roll-axis bias, with a smaller weight on yaw,
+as δψ = δεx / (3600 ω₀) predicts (at step 500 the yaw-axis bias εz is still mixed in; by step 1500 it
+has mostly left); yaw's own P has fallen by step 500 to the fraction of its start printed above. That direction
 starts with 1/P₀ = 4, like every other (P₀ = 0.5² in every state), and keeps nearly all of it until the sun is
 seen, so the prediction from one number (the starting information) and one count (the steps before the sun
 is seen) agrees with the bisection over whole runs. The paper's γ = 1/3 would use up that starting
-information in a dozen steps. After the sun sensors have seen the sun the information is in
-the hundreds, and no γ near the limit uses it up before the record ends. A longer eclipse of the sun sensors
+information in a dozen steps. After the sun sensors have seen the sun the information is far larger (the per-step limit after
+the windows, printed above), and no γ near the limit uses it up before the record ends. A longer eclipse of the sun sensors
 would lower the limit in proportion; a record that starts with the sun in view would raise it.
 
 ## 3. What η and ξ change
