@@ -91,7 +91,7 @@ plt.show()
 **What to notice:** up to the largest γ that keeps Eq. 15 (dotted line) the H∞ filters' bias errors sit on the EKF's level (solid
 blue): a feasible γ of this size changes almost nothing. Above it, Eq. 15 stops holding at some steps (right panel), the guard
 takes EKF steps there, and the errors jump about from one γ to the next: they depend on which steps ran γ, not smoothly on γ. (These points are threshold
-decisions: on another machine the peaks can move.) Where Eq. 15 fails at about one step in six, some bias errors can dip a little
+decisions: on another machine the peaks can move.) Where Eq. 15 fails at some steps (the right panel), some bias errors can dip a little
 below the EKF's on these eight records; those runs mix γ steps with the guard's EKF steps, and the 30-record comparisons below are
 made at the largest swept γ that needs no EKF step.
 
@@ -117,7 +117,7 @@ soehf_vs_ehf = mcm.paired_ratio(mc_star, "soehf", "ehf")
 print(T.ratio_sentences(soehf_vs_ehf, "SOEHF", "EHF"))
 """),
     md(r"""
-The second-order terms change the first-order filter's bias errors by parts per million: too little to matter either way, even
+The second-order terms change the first-order filter's bias errors by the parts per million printed above: too little to matter either way, even
 where the sign is consistent across the runs. Notebook 0 (section 9) shows why: on these data the trace terms of Eq. 11 are far below
 the sensor noise.
 """),
@@ -159,10 +159,17 @@ print(mcm.verdict(stress_ratio))
     code("""
 T.plot_paired_ratios({"SOEHF / EKF, default records": paired, "SOEHF / EKF, stress records": stress_ratio})
 plt.show()
+both = pd.concat({"default": paired, "stress": stress_ratio})
+far = 100 * np.maximum((both["low"] - 1).abs(), (both["high"] - 1).abs()).max()
+print(f"the farthest end of any interval is {far:.2g} % from zero; intervals wholly below the 1 % band: "
+      f"{int((both['high'] < 0.99).sum())} of {len(both)}")
+print(f"intervals that miss zero: {int((both['low'] > 1).sum())} with the SOEHF worse, "
+      f"{int((both['high'] < 1).sum())} with it better")
 """),
     md(r"""
-**What to notice:** every interval lies within a few percent of zero, and none lies wholly below the 1 % band (grey): no gyro bias
-improves by more than 1 %. Where an interval misses zero, the SOEHF is more often the worse filter than the better one. This is
+**What to notice:** every interval lies close to zero (its farthest end is printed above), and none lies wholly below the 1 % band
+(grey): no gyro bias improves by more than 1 %. Where an interval misses zero, the SOEHF is more often the worse filter than the
+better one (the counts above). This is
 what "no more precise than the EKF" looks like.
 """),
     md(r"""
