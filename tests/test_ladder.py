@@ -146,6 +146,13 @@ def test_readme_ladder_numbers_are_notebook_5s_output():
                       for o in c["outputs"] if o["output_type"] == "stream")
     for line in quoted:
         assert line in printed, line
+    # and the verdict below the block types no number of its own: each is one of the block's
+    # (the 1% of "by more than 1%" is the first line's threshold)
+    verdict = section.split("The verdict", 1)[1]
+    numbers = set(re.findall(r"\d+(?:\.\d+)?(?:e-?\d+)?", "\n".join(quoted)))
+    verdict = re.sub(r"notebook \d", "", verdict.split("\n\n", 1)[0])      # references
+    typed = re.findall(r"(?<![\w.])\d+(?:\.\d+)?(?:e-?\d+)?", verdict)
+    assert typed and all(n in numbers for n in typed), [n for n in typed if n not in numbers]
 
 
 @pytest.mark.slow        # a small ladder of every filter: about 15 s
