@@ -32,7 +32,9 @@ def awkward_floats(rng, n):
 
 
 @pytest.mark.parametrize("float_format", ["%.10g", "%.6g", "%.17g", "%.3f"])
-def test_the_bytes_are_pandas_bytes_for_floats_bools_ints_and_strings(float_format):
+def test_the_bytes_are_pandas_bytes_for_floats_bools_ints_and_strings(float_format,
+                                                                      monkeypatch):
+    monkeypatch.setattr(tables, "BLOCK", 4096)
     rng = np.random.default_rng(3)
     n = 2 * tables.BLOCK + 17                 # several blocks, the last one short
     frame = pd.DataFrame({
