@@ -53,7 +53,7 @@ import time
 from pathlib import Path
 
 from ehf.data import tables
-from ehf.data.files import atomic_file, fsync_dir
+from ehf.data.files import atomic_file, fsync_dir, remove_orphans
 
 #: Name of the manifest, written last into every output folder.
 MANIFEST = "run.json"
@@ -399,8 +399,8 @@ class OutputDir:
     """A run's output folder, written whole or not at all (context manager).
 
     Constructing it checks ``out`` and creates nothing; entering creates a temporary
-    sibling ``.<name>.tmp-<host>-<pid>-<random>``; a clean exit writes ``run.json`` last and swaps the
-    temporary folder into place; an exception removes it and re-raises.
+    sibling ``.<name>.tmp-<host>-<pid>-<random>``; a clean exit writes ``run.json`` last and
+    swaps the temporary folder into place; an exception removes it and re-raises.
 
     Parameters
     ----------
@@ -664,37 +664,12 @@ _HOST = hashlib.sha256(platform.node().encode()).hexdigest()[:8]
 def remove_stale_staging(target):
     """Remove the staging folders of ``target`` left by runs of this machine that were
     killed (SIGKILL, power loss): those named ``.NAME.tmp-<host>-<pid>-<random>`` whose
-    process no longer exists. A live process' folder, another machine's, and any folder
-    of another name are left alone. Returns the folders removed."""
+    process no longer exists (:func:`ehf.data.files.remove_orphans`). A live process'
+    folder, another machine's, and any folder of another name are left alone. Returns the
+    folders removed."""
     target = Path(target)
-    pattern = re.compile(re.escape(f".{target.name}.tmp-{_HOST}-") + r"(\d+)-[0-9a-f]{8}")
-    removed = []
-    try:
-        entries = list(target.parent.iterdir())
-    except OSError:
-        return removed
-    for entry in entries:
-        match = pattern.fullmatch(entry.name)
-        if not match or entry.is_symlink() or not entry.is_dir():
-            continue
-        if _alive(int(match.group(1))):
-            continue
-        shutil.rmtree(entry, ignore_errors=True)
-        removed.append(entry)
-    return removed
-
-
-def _alive(pid):
-    """Whether a process ``pid`` exists on this machine (one of another user counts)."""
-    if pid == os.getpid():
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except OSError:
-        return True
-    return True
+    return remove_orphans(target.parent, re.compile(
+        re.escape(f".{target.name}.tmp-{_HOST}-") + r"(\d+)-[0-9a-f]{8}"))
 
 
 def output_dir(out, force=False, keep=()):

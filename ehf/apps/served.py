@@ -27,7 +27,7 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 
-from ehf.data.files import atomic_file
+from ehf.data.files import atomic_file, remove_orphans
 
 #: The served notebook: the explorer and nothing else.
 APP_SOURCE = "from ehf.apps.explorer import Explorer\n\nexplorer = Explorer()\nexplorer.widget"
@@ -67,26 +67,8 @@ def _die_with_parent(parent):
 def _remove_stale_folders():
     """Remove the temporary folders of servers whose ``ehf explore`` process is gone."""
     import re
-    import shutil
 
-    pattern = re.compile(re.escape(FOLDER_PREFIX) + r"(\d+)-\w+")
-    base = Path(tempfile.gettempdir())
-    try:
-        entries = list(base.iterdir())
-    except OSError:
-        return
-    for entry in entries:
-        match = pattern.fullmatch(entry.name)
-        if not match or entry.is_symlink() or not entry.is_dir():
-            continue
-        try:
-            if entry.stat().st_uid != os.getuid():
-                continue
-            os.kill(int(match.group(1)), 0)
-        except ProcessLookupError:
-            shutil.rmtree(entry, ignore_errors=True)
-        except OSError:
-            continue
+    remove_orphans(tempfile.gettempdir(), re.compile(re.escape(FOLDER_PREFIX) + r"(\d+)-\w+"))
 
 
 def _port_taken(port):

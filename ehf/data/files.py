@@ -45,3 +45,43 @@ def atomic_file(path):
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def process_alive(pid):
+    """Whether a process ``pid`` exists on this machine (one of another user counts)."""
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True
+    return True
+
+
+def remove_orphans(folder, pattern):
+    """Remove the folders in ``folder`` whose name matches ``pattern`` (a compiled regex
+    whose first group is the pid of the process that made them), that this user owns and
+    whose process is gone: what a run killed outright (SIGKILL, power loss) left behind.
+    A live process' folder, a symlink and any other name are left alone. Errors are
+    ignored (a leftover is only clutter). Returns the folders removed."""
+    import shutil
+
+    removed = []
+    try:
+        entries = list(Path(folder).iterdir())
+    except OSError:
+        return removed
+    for entry in entries:
+        match = pattern.fullmatch(entry.name)
+        try:
+            if (not match or entry.is_symlink() or not entry.is_dir()
+                    or entry.stat().st_uid != os.getuid()
+                    or process_alive(int(match.group(1)))):
+                continue
+        except OSError:
+            continue
+        shutil.rmtree(entry, ignore_errors=True)
+        removed.append(entry)
+    return removed
