@@ -391,8 +391,7 @@ def _check_degrees(cols, where):
         v = cols[c][np.isfinite(cols[c])]
         if v.size < 20:
             continue
-        d = np.diff(v)
-        scatter = 1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2)
+        scatter = _step_sigma(v) / np.sqrt(2)     # a difference holds two samples' noise
         sigma = NOISE["ires_sigma"]
         if scatter < 0.1 * sigma and 1 / 3 <= np.degrees(scatter) / sigma <= 3:
             raise RecordError(f"{where}: column {c!r}, line 2: angles look like radians (they "
@@ -711,7 +710,7 @@ def quality(record):
         d = np.diff(v)
         if d.size < 10:
             continue
-        sigma = 1.4826 * np.median(np.abs(d - np.median(d)))
+        sigma = _step_sigma(v)
         if not sigma > 0:
             continue
         jumps = np.flatnonzero(np.abs(d) > JUMP_SIGMAS * sigma)
@@ -722,6 +721,13 @@ def quality(record):
                          + (f", and {_count(jumps.size - 1, 'more jump')}" if jumps.size > 1
                             else ""))
     return found
+
+
+def _step_sigma(v):
+    """A robust standard deviation of ``v``'s sample-to-sample differences (1.4826 times
+    their median absolute deviation): the noise, unmoved by a few outliers or jumps."""
+    d = np.diff(v)
+    return 1.4826 * np.median(np.abs(d - np.median(d)))
 
 
 def _count(n, thing):
