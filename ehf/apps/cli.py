@@ -90,11 +90,9 @@ def _gate(text):
                                          f"got {text!r}") from None
 
 
-DESCRIPTION = """Extended H-infinity filters for CBERS-2 attitude estimation: the paper's EKF, EHF and
-SOEHF (and more) on a record, simulated records, Monte Carlo campaigns and an explorer.
-Run 'COMMAND --help' for a command's options."""
-#: Usage errors (an unknown option, a value that is not a number) exit with argparse's 2.
-EXIT_USAGE = 2
+DESCRIPTION = """Extended H-infinity filters for CBERS-2 attitude estimation: the paper's
+EKF, EHF and SOEHF (and more) on a record, simulated records, Monte Carlo campaigns and
+an explorer. Run 'COMMAND --help' for a command's options."""
 
 
 def _parser(prog="python -m ehf"):
@@ -111,10 +109,9 @@ def _parser(prog="python -m ehf"):
     common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                         help=debug_help)
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
-    _add_parser = sub.add_parser
-    sub.add_parser = lambda *a, **k: _add_parser(*a, parents=[common], **k)
 
-    c = sub.add_parser("compare", epilog=COMPARE_EPILOG, formatter_class=_Help,
+    c = sub.add_parser("compare", parents=[common], epilog=COMPARE_EPILOG,
+                       formatter_class=_Help,
                        help="run EKF, EHF and SOEHF side by side on a record",
                        description="Run EKF, EHF and SOEHF on a CBERS-2 record with the paper's "
                                    "parameters (each can be overridden) and write "
@@ -174,7 +171,7 @@ def _parser(prog="python -m ehf"):
     c.add_argument("--quiet", action="store_true", help="no progress output")
 
     from ehf.models.cbers2.simulate import SCENARIOS
-    s = sub.add_parser("simulate", formatter_class=_Help,
+    s = sub.add_parser("simulate", parents=[common], formatter_class=_Help,
                        help="simulate a CBERS-2-like record with ground truth",
                        description="Simulate a record (see ehf.models.cbers2.simulate and data/README.md).")
     s.add_argument("--scenario", choices=tuple(SCENARIOS), default="default",
@@ -187,9 +184,9 @@ def _parser(prog="python -m ehf"):
     s.add_argument("--out", required=True, help="CSV file to write (replaced whole)")
     s.add_argument("--force", action="store_true",
                    help=f"allow records of more than {MAX_SIMULATED_ROWS:,} rows")
-    _campaign_parser(sub, SCENARIOS)
+    _campaign_parser(sub, SCENARIOS, common)
 
-    e = sub.add_parser("explore", formatter_class=_Help,
+    e = sub.add_parser("explore", parents=[common], formatter_class=_Help,
                        help="serve the gamma/eta/xi explorer as a web page (127.0.0.1 only)",
                        description="Serve the explorer (ehf.apps.explorer) as a web page with Voilà, "
                                    "without JupyterLab, on 127.0.0.1 with a token; open the "
@@ -224,8 +221,9 @@ SPEC_KEYS = ("store", "scenario", "filters", "gamma", "S_bar", "infeasible", "se
              "duration", "workers", "scheduler", "engine", "options")
 
 
-def _campaign_parser(sub, scenarios):
-    k = sub.add_parser("campaign", epilog=CAMPAIGN_EPILOG, formatter_class=_Help,
+def _campaign_parser(sub, scenarios, common):
+    k = sub.add_parser("campaign", parents=[common], epilog=CAMPAIGN_EPILOG,
+                       formatter_class=_Help,
                        help="a resumable Monte Carlo campaign on Dask, into a Parquet store",
                        description="Run scenarios x filters x gamma x S_bar x seeds of simulated "
                                    "records on a Dask cluster and store every run's metrics "
@@ -502,7 +500,7 @@ def campaign(args):
         grid=(("infeasible", tuple(policies)),) if policies else ())
     from ehf.studies.store import Store
     store = Store(store)
-    store.prepare()            # a store it cannot write is refused now, not after the start
+    store.prepare()            # refused before the plan is printed (run_campaign checks too)
     quiet = args.quiet
     tasks = spec_.tasks()
     if not quiet:

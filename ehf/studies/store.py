@@ -134,7 +134,8 @@ class Store:
             raise StoreError(f"{self.path}: a store written by "
                              f"{'ehf ' + written_by if written_by else 'an earlier ehf'}; "
                              f"this is ehf {__version__}, whose runs may differ: give a new "
-                             f"folder (reading it, Store(path).read() or campaign.summary, still works)")
+                             f"folder (reading it, Store(path).read() or campaign.summary, "
+                             f"still works)")
 
     # ------------------------------------------------------------------ writing
 
