@@ -12,7 +12,7 @@ The layers, from the bottom up (``docs/layout.md``; ``docs/architecture.md``):
 * ``ehf.data``: the record schema and strict loader;
 * ``ehf.runs``: a run's options, the pipeline (``ehf.run``, ``ehf.compare``,
   ``ehf.gamma_limit``) and its scores;
-* ``ehf.studies``: Monte Carlo, campaigns and their store, the batched kernel, the ladder,
+* ``ehf.studies``: Monte Carlo, campaigns and their store, the ladder,
   the linear lab;
 * ``ehf.apps``: the command line, outputs, figures, the explorer and the teaching helpers.
 """
@@ -22,7 +22,7 @@ from ehf.version import __version__
 #: The modules of the flat layout before 0.2, by their new place: ``from ehf import
 #: pipeline`` still works, with a DeprecationWarning, for one release.
 _MOVED = {"recursion": "ehf.core.recursion", "kernel": "ehf.core.kernel",
-          "fast": "ehf.filters.fast", "batch": "ehf.studies.batch", "ukf": "ehf.filters.ukf",
+          "fast": "ehf.filters.fast", "ukf": "ehf.filters.ukf",
           "mekf": "ehf.filters.mekf", "cbers2": "ehf.models.cbers2",
           "derivation": "ehf.models.cbers2.derivation", "tuning": "ehf.models.cbers2.tuning",
           "simulate": "ehf.models.cbers2.simulate", "examples": "ehf.models.examples",
