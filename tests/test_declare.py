@@ -214,3 +214,47 @@ def test_the_compiled_engine_names_what_it_cannot_run():
     with pytest.raises(ValueError, match="CBERS-2 and declared models"):
         fast.run(Pendulum(), params, recursion.State.initial([0, 0], np.eye(2)),
                  np.zeros((3, 1)), np.zeros((3, 0)), np.zeros((3, 0)), np.ones(3))
+
+
+_TWO_LOOPS = """
+import sys, numpy as np, sympy as sp
+sys.path.insert(0, {tests!r})
+from test_declare import pendulum, _simulated, a, k
+from ehf.core import recursion
+from ehf.filters import fast
+which = sys.argv[1:]
+models = {{"one": pendulum(), "two": pendulum(rate=[sp.Symbol("w", real=True), -3 * k * sp.sin(a)])}}
+for name in which:
+    m = models[name]
+    X, Y, U, S, DT = _simulated(m, N=50)
+    P0, Q, R = m.default_tuning(DT[0])
+    res, _ = fast.run(m, recursion.Parameters(Q=Q, R=R), recursion.State.initial([0.3, 0.1], P0),
+                      Y, U, S, DT)
+    print(name, repr(float(res.x[-1, 0])))
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(importlib.util.find_spec("numba") is None, reason="numba not installed")
+def test_two_models_loops_compiled_in_two_processes_run_their_own_code_in_a_third(tmp_path):
+    """Each model's compiled loop is named by its digest (ehf.filters.fast.rebind): loops
+    of the same code for two models, compiled in two processes and loaded from the on-disk
+    cache into a third, each call their own model (with one name for both, the second
+    loaded ran the first's functions)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    script = tmp_path / "two.py"
+    script.write_text(_TWO_LOOPS.format(tests=str(Path(__file__).parent)))
+    env = dict(os.environ, EHF_CACHE_DIR=str(tmp_path / "cache"))
+
+    def run(*names):
+        done = subprocess.run([sys.executable, str(script), *names], capture_output=True,
+                              text=True, env=env, timeout=600)
+        assert done.returncode == 0, done.stderr
+        return dict(line.split() for line in done.stdout.splitlines())
+
+    alone = {**run("one"), **run("two")}            # each compiled in a process of its own
+    assert alone["one"] != alone["two"]
+    assert run("one", "two") == alone               # both loaded from the cache in a third
+    assert run("two", "one") == alone

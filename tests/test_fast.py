@@ -184,3 +184,54 @@ def test_gamma_limit_is_the_largest_gamma_a_whole_run_survives(weighting):
         run_arrays(a, "ehf", options.replace(gamma=limit * 1.011, infeasible="raise"))
     hint = np.min(at.gamma_max)
     assert hint > 2 * limit
+
+
+@pytest.mark.parametrize("name", ["smallsat", "pendulum"])
+@pytest.mark.parametrize("filter", ["ekf", "ehf", "soehf", "ukf"])
+def test_both_engines_agree_on_every_shipped_declared_model(name, filter):
+    """Every shipped model besides CBERS-2 (whose variants the tests above hold), through the
+    same pipeline: the compiled loop bound to its generated code equals the reference
+    engine (a short record: the loop is the same code at every step)."""
+    from ehf.models import catalog
+    m = catalog.get(name)
+    a = arrays(data.validate(catalog.simulator(name)(seed=3, duration=60.0), model=m), model=m)
+    options = Options(model_name=name, gamma=1e-4)
+    ref = run_arrays(a, filter, options, engine="numpy")
+    got = run_arrays(a, filter, options, engine="numba")
+    for field in ("x", "P_diag", "innovation"):
+        a, b = getattr(ref, field), getattr(got, field)
+        finite = np.isfinite(a)
+        assert finite.any() and np.array_equal(finite, np.isfinite(b)), field
+        # rounding follows each component's own scale: a bias is estimated through
+        # attitudes of tens of degrees, so its error is of their rounding, not its own
+        scale = np.maximum(1.0, np.nanmax(np.abs(a), axis=0))
+        assert np.all(np.abs(np.where(finite, a - b, 0.0)) <= 1e-9 * scale), field
+
+
+def test_a_declared_linear_model_runs_compiled_as_the_reference_does():
+    """The teaching model of the theorem's own case, declared (ehf.models.examples.linear),
+    runs on the compiled engine with the reference engine's numbers."""
+    from ehf.core import recursion
+    from ehf.filters import extended, fast
+    from ehf.models import examples
+    F, H = np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[1.0, 0.0]])
+    m = examples.linear(F, H)
+    assert m.linear
+    rng = np.random.default_rng(5)
+    N = 300
+    x, X = np.array([1.0, 0.2]), []
+    for _ in range(N):
+        X.append(x)
+        x = F @ x + rng.normal(0, 0.01, 2)
+    Y = np.array(X)[:, :1] + rng.normal(0, 0.1, (N, 1))
+    Y[100:120] = np.nan
+    U, S, DT = np.empty((N, 0)), np.empty((N, 0)), np.full(N, 0.1)
+    P0, Q, R = m.default_tuning(0.1)
+    for rung in ({}, {"hinf": True, "gamma": 0.05}, {"hinf": True, "second": True, "gamma": 0.05}):
+        params = recursion.Parameters(Q=Q, R=R, **rung)
+        state = recursion.State.initial([0.0, 0.0], P0)
+        compiled, _ = fast.run(m, params, state, Y, U, S, DT)
+        reference, _ = extended.run(m, params, state, Y, f_args=[((), 0.1)] * N,
+                                    h_args=[((),)] * N)
+        np.testing.assert_allclose(compiled.x, reference.x, rtol=1e-10, atol=1e-13)
+        np.testing.assert_allclose(compiled.P_diag, reference.P_diag, rtol=1e-10, atol=1e-13)

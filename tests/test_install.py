@@ -42,7 +42,7 @@ def test_the_wheel_carries_the_records_and_the_data_card(wheel):
     names = zipfile.ZipFile(wheel).namelist()
     for name in ("cbers2_default.csv", "cbers2_stress.csv", "README.md"):
         assert f"ehf/records/{name}" in names
-    assert "ehf/models/cbers2/_generated.py" in names and "ehf/core/recursion.py" in names
+    assert "ehf/models/cbers2/_generated_derived_corrected.py" in names and "ehf/core/recursion.py" in names
 
 
 @pytest.mark.slow

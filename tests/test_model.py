@@ -52,9 +52,35 @@ def test_numeric_model_imports_without_sympy():
     assert out.stdout.strip() == "False"
 
 
-def test_generated_code_is_current():
-    """The committed ehf/models/cbers2/_generated.py is exactly what the sympy derivation produces."""
-    assert derivation.generated_path().read_text() == derivation.generate_source()
+@pytest.mark.parametrize("kinematics,dss", VARIANTS)
+def test_generated_code_is_current(kinematics, dss):
+    """Each committed ehf/models/cbers2/_generated_<kinematics>_<dss>.py is exactly what the
+    declaration of that variant generates (ehf.models.declare), and what the model runs."""
+    path = derivation.generated_path(kinematics, dss)
+    assert path.read_text() == derivation.generate_source(kinematics, dss)
+    assert cbers2.model(dss=dss, kinematics=kinematics).source == path
+
+
+def test_each_variant_is_a_declaration_of_the_model_the_package_runs():
+    """CBERS-2 is declared as any model is: the declaration names the record's columns and
+    units, and a model made from it (generated into the cache, not the shipped file) gives
+    the shipped model's numbers to the bit."""
+    from ehf.models import declare
+    for kinematics, dss in VARIANTS:
+        d = derivation.declaration(kinematics, dss)
+        shipped = cbers2.model(dss=dss, kinematics=kinematics)
+        declared = declare.from_declaration(d)
+        assert declared.state == shipped.state and declared.inputs == shipped.inputs
+        assert declared.signals == shipped.signals
+        assert declared.measurements == shipped.measurements
+        assert declared.state_units == shipped.state_units
+        assert declared.generated.DIGEST == shipped.generated.DIGEST
+        for x, u, s in zip(random_states(5), random_gyro(5), random_sun(5)):
+            for role, args in (("f", (x, u, 0.5)), ("F", (x, u, 0.5)),
+                               ("f_hessians", (x, u, 0.5)), ("h", (x, s)), ("H", (x, s)),
+                               ("h_hessians", (x, s))):
+                assert np.array_equal(getattr(declared, role)(*args),
+                                      getattr(shipped, role)(*args)), (kinematics, dss, role)
 
 
 @pytest.mark.parametrize("kinematics,dss", VARIANTS)

@@ -1,10 +1,12 @@
-"""The compiled engine: the record loop for the CBERS-2 model, compiled with numba.
+"""The compiled engine: the record loop of any declared model, compiled with numba.
 
-Each step evaluates the sympy model (``ehf/models/cbers2/_generated.py``) and runs Eqs.
+Each step evaluates the model's generated code (:mod:`ehf.models.declare`; CBERS-2's
+variants are declared too, :func:`ehf.models.cbers2.derivation.declaration`) and runs Eqs.
 10-15 in their compiled form, :func:`ehf.core.recursion.step_into`: the twins that stand
 beside each numpy statement in :mod:`ehf.core.recursion`, written as loops into buffers made
-once per record, which :mod:`ehf.core.kernel` hands to numba. The loop, the model's dispatch
-by variant and the choice of a cache directory are this module's own.
+once per record, which :mod:`ehf.core.kernel` hands to numba. The loop is compiled once per
+model (per CBERS-2 variant), at the model's own sizes (:func:`compiled_loop`); the loop,
+its binding to a model and the choice of a cache directory are this module's own.
 ``tests/test_twins.py`` holds the twins equal to their statements function by function,
 ``tests/test_kernel.py`` step by step, and ``tests/test_fast.py`` whole runs equal to the
 reference engine.
@@ -22,7 +24,6 @@ The directories of other sources left beside it are removed once unused for
 from __future__ import annotations
 
 import dataclasses
-import functools
 import hashlib
 import os
 import re
@@ -37,15 +38,8 @@ import numpy as np
 import numba
 from numba.extending import register_jitable
 
-from ehf.models.cbers2 import _generated as gen
 from ehf.core import cache, kernel, loop, recursion  # kernel: hands recursion's twins to numba
-from ehf.core.recursion import N_X, N_Y
-from ehf.models import cbers2
 from ehf.core.recursion import OK, RunResult
-
-if (cbers2.N_X, cbers2.N_Y) != (N_X, N_Y):           # the kernel is compiled for its sizes
-    raise ImportError(f"the kernel is compiled for {N_X} states and {N_Y} measurements, the "
-                      f"CBERS-2 model has {cbers2.N_X} and {cbers2.N_Y}")
 
 #: Steps per compiled call (:data:`ehf.core.loop.CHUNK`).
 CHUNK = loop.CHUNK
@@ -56,7 +50,7 @@ CHUNK = loop.CHUNK
 def _source_digest():
     """Hash of everything the kernels are compiled from, and of numba's version."""
     h = hashlib.sha256(numba.__version__.encode())
-    for module in (recursion, kernel, gen):
+    for module in (recursion, kernel):
         h.update(Path(module.__file__).read_bytes())
     h.update(Path(__file__).read_bytes())
     return h.hexdigest()[:16]
@@ -141,18 +135,19 @@ def prune_stale(base, keep=(), days=STALE_DAYS):
 
 
 def compiled_before(model=None):
-    """Whether the record loop's compiled code is already in the cache (no compile wait):
-    CBERS-2's, or that of a declared ``model`` (:func:`compiled_loop`)."""
+    """Whether the record loop's compiled code for ``model`` (default CBERS-2's default
+    variant) is already in the cache (no compile wait, :func:`compiled_loop`)."""
     if CACHE_DIR is None:
         return False
-    if model is None or getattr(model, "name", "cbers2") == "cbers2":
-        return any(CACHE_DIR.rglob("fast._record_loop-*.nbi"))
+    if model is None:
+        from ehf.models import cbers2
+        model = cbers2.model()
     where = loop_cache("model", _bound_modules(model))
     return where.is_dir() and any(where.rglob("*.nbi"))
 
 
 def _bound_modules(model):
-    """The sources a declared model's compiled loop is keyed by (:func:`_bind`)."""
+    """The sources a model's compiled loop is keyed by (:func:`_bind`)."""
     return (recursion, kernel, sys.modules[__name__], model.generated)
 
 
@@ -169,72 +164,29 @@ if CACHE_DIR is None:
           f"compile in every process (about {COMPILE_SECONDS} s)", file=sys.stderr)
 
 
-def _jit(fn, nrt=True):
-    """``numba.njit`` with the cache in :data:`CACHE_DIR` (none where it is None).
-
-    ``nrt=False`` compiles without reference counting, for functions that only fill
-    buffers they are given (:data:`ehf.core.kernel.JITABLE` says why)."""
-    if CACHE_DIR is None:
-        return numba.njit(cache=False, nogil=True, _nrt=nrt)(fn)
-    saved = numba.config.CACHE_DIR
-    numba.config.CACHE_DIR = str(CACHE_DIR)    # read once, when the dispatcher is made
-    try:
-        return numba.njit(cache=True, nogil=True, _nrt=nrt)(fn)
-    finally:
-        numba.config.CACHE_DIR = saved
-
-
 # ---------------------------------------------------------------- the compiled pieces
 # The functions of ehf.core.recursion that compiled code calls are registered by ehf.core.kernel.
-
-# The model functions, compiled, and one dispatcher per role that picks the variant by an
-# integer code. The loop calls these globals rather than taking functions as arguments,
-# which would defeat numba's on-disk cache. They are compiled without reference counting,
-# like the step (ehf.core.kernel.JITABLE), and return their output array: so only functions
-# compiled the same way may call them (a caller that counts references would release the
-# returned array once too often and corrupt the heap).
-KINEMATICS = {"derived": 0, "printed": 1}
-DSS = {"corrected": 0, "printed": 1}
-_f_d, _F_d, _fH_d = (_jit(getattr(gen, n), nrt=False)
-                    for n in ("f_derived", "F_derived", "f_hessians_derived"))
-_f_p, _F_p, _fH_p = (_jit(getattr(gen, n), nrt=False)
-                    for n in ("f_printed", "F_printed", "f_hessians_printed"))
-_h_c, _H_c, _hH_c = (_jit(getattr(gen, n), nrt=False)
-                    for n in ("h_corrected", "H_corrected", "h_hessians_corrected"))
-_h_p, _H_p, _hH_p = (_jit(getattr(gen, n), nrt=False)
-                    for n in ("h_printed", "H_printed", "h_hessians_printed"))
+# The loop below is a template: compiled_loop binds it to one model's generated functions
+# and to ehf.core.recursion at the model's sizes. It calls them as globals rather than
+# taking functions as arguments, which would defeat numba's on-disk cache. They are
+# compiled without reference counting, like the step (ehf.core.kernel.JITABLE), and return
+# nothing, so that code compiled either way may call them.
 
 
-@functools.partial(_jit, nrt=False)
-def _model(variant, second, x, u, dt, s, at):
-    """Evaluate f, F, h, H (and their Hessians when ``second``) of the model ``variant``
-    ``(kinematics code, DSS code, omega0)`` at ``x`` into the buffers ``at``
-    (:class:`ehf.core.recursion.ModelAt`).
+def _model(p, second, x, u, dt, s, at):
+    """Evaluate the model's f, F, h, H (and their Hessians when ``second``) at ``x`` into
+    the buffers ``at`` (:class:`ehf.core.recursion.ModelAt`), with the constants ``p``.
 
-    The generated functions write every structurally non-zero entry, with no branches, so
-    a caller zeroes the matrices once, when it makes them, not at every step."""
-    kin, dss, omega0 = variant
-    if kin == 0:
-        _f_d(x, u, dt, omega0, at.fx)
-        _F_d(x, u, dt, omega0, at.F)
-    else:
-        _f_p(x, u, dt, omega0, at.fx)
-        _F_p(x, u, dt, omega0, at.F)
-    if dss == 0:
-        _h_c(x, s, at.hx)
-        _H_c(x, s, at.H)
-    else:
-        _h_p(x, s, at.hx)
-        _H_p(x, s, at.H)
+    The generated functions (``_f`` ... ``_hH``, bound by :func:`compiled_loop`) write
+    every structurally non-zero entry, with no branches, so a caller zeroes the matrices
+    once, when it makes them, not at every step."""
+    _f(x, u, dt, p, at.fx)           # noqa: F821 -- bound by compiled_loop
+    _F(x, u, dt, p, at.F)            # noqa: F821
+    _h(x, s, p, at.hx)               # noqa: F821
+    _H(x, s, p, at.H)                # noqa: F821
     if second:
-        if kin == 0:
-            _fH_d(x, u, dt, omega0, at.fH)
-        else:
-            _fH_p(x, u, dt, omega0, at.fH)
-        if dss == 0:
-            _hH_c(x, s, at.hH)
-        else:
-            _hH_p(x, s, at.hH)
+        _fH(x, u, dt, p, at.fH)      # noqa: F821
+        _hH(x, s, p, at.hH)          # noqa: F821
 
 
 #: A record's per-step inputs as the compiled loops take them: measurements (N, 4), gyro
@@ -271,9 +223,10 @@ def _model_buffers(n, m):
                              np.zeros((m, n)), np.zeros((m, n, n)))
 
 
-@_jit
-def _record_loop(variant, inp, W, CFG, x, P, Pbar, lam, memory, k0, out, info):
-    """One chunk of a record: the model, then :func:`ehf.core.recursion.step_into`, at every step.
+def _record_loop(p, inp, W, CFG, x, P, Pbar, lam, memory, k0, out, info):
+    """One chunk of a record: the model (constants ``p``), then
+    :func:`ehf.core.recursion.step_into`, at every step (the template :func:`compiled_loop`
+    compiles for a model).
 
     Step j propagates in ``inp.NSUB[j]`` sub-steps of ``inp.DT[j]`` (the first with the
     measurement, the others without), each with the weight of :func:`ehf.core.recursion.substep_Q`. ``CFG`` is
@@ -282,7 +235,7 @@ def _record_loop(variant, inp, W, CFG, x, P, Pbar, lam, memory, k0, out, info):
     place; the steps are written to ``out`` (:data:`Outputs`). A failure stops the loop
     with ``info = (status, step, detail, min_eig, gamma_max)``.
     """
-    n, m = N_X, N_Y
+    n, m = N_X, N_Y                  # noqa: F821 -- the model's sizes, bound by compiled_loop
     cfg = CFG[0]
     at = _model_buffers(n, m)
     nothing = np.full(m, np.nan)
@@ -292,7 +245,7 @@ def _record_loop(variant, inp, W, CFG, x, P, Pbar, lam, memory, k0, out, info):
         for i in range(inp.NSUB[j]):
             recursion.substep_Q(Qj, inp.QS[j], W.Q, i, inp.GQ[j], W.Q_gap)
             y = inp.Y[j] if i == 0 else nothing
-            _model(variant, cfg.second, x, inp.U[j], inp.DT[j], inp.S[j], at)
+            _model(p, cfg.second, x, inp.U[j], inp.DT[j], inp.S[j], at)
             status, detail, min_eig, gamma_max, g, feasible = recursion.step_into(
                 ws, x, P, Pbar, lam, y, at, Qj, W.R, W.S_bar, cfg)
             if status != OK:
@@ -315,33 +268,31 @@ def _record_loop(variant, inp, W, CFG, x, P, Pbar, lam, memory, k0, out, info):
     info[0], info[1] = OK, k0 + inp.Y.shape[0]
 
 
-def _declared_model(p, second, x, u, dt, s, at):
-    """Evaluate a declared model's f, F, h, H (and their Hessians when ``second``) at ``x``
-    into ``at``: the template that :func:`compiled_loop` binds to one model's generated
-    functions (``_f`` ... ``_hH``), as :func:`_model` is for CBERS-2."""
-    _f(x, u, dt, p, at.fx)           # noqa: F821 -- bound by compiled_loop
-    _F(x, u, dt, p, at.F)            # noqa: F821
-    _h(x, s, p, at.hx)               # noqa: F821
-    _H(x, s, p, at.H)                # noqa: F821
-    if second:
-        _fH(x, u, dt, p, at.fH)      # noqa: F821
-        _hH(x, s, p, at.hH)          # noqa: F821
-
-
 _LOOPS = {}
 _LOCK = threading.Lock()
 
 
-def rebind(fn, names):
-    """``fn`` with its globals extended by ``names``: the same code, other callees."""
+def rebind(fn, names, tag):
+    """``fn`` with its globals extended by ``names``: the same code, other callees, named
+    ``<name>_<tag>``.
+
+    The name must differ per binding (``tag``: the model's digest). numba names the machine
+    code of a function by its qualified name and a counter that restarts in every process,
+    so two bindings of one function compiled in different processes and loaded from the
+    on-disk cache into a third would share a symbol, and one model's loop would call the
+    other's functions.
+    """
     fn = getattr(fn, "py_func", fn)
-    return types.FunctionType(fn.__code__, {**fn.__globals__, **names}, fn.__name__,
-                              fn.__defaults__, fn.__closure__)
+    bound = types.FunctionType(fn.__code__, {**fn.__globals__, **names}, f"{fn.__name__}_{tag}",
+                               fn.__defaults__, fn.__closure__)
+    bound.__qualname__ = f"{fn.__qualname__}_{tag}"
+    return bound
 
 
 def compiled_loop(model):
-    """:func:`_record_loop` compiled for a declared model (:mod:`ehf.models.declare`): its
-    sizes (the twins of :func:`ehf.core.kernel.sized`) and its generated functions.
+    """:func:`_record_loop` compiled for a model (:mod:`ehf.models.declare`, or a CBERS-2
+    variant): its sizes (the twins of :func:`ehf.core.kernel.sized`) and its generated
+    functions, so that a run compiles only the model and variant it uses.
 
     The loop's own code is reused with other globals, so nothing of it is copied, and it is
     cached on disk in a directory of its own, keyed by the sources and the model's digest
@@ -362,29 +313,20 @@ def _bind(model):
     fns = {"_f": g.f, "_F": g.F, "_fH": g.f_hessians, "_h": g.h, "_H": g.H, "_hH": g.h_hessians}
     for fn in fns.values():
         kernel.jitable(fn)
-    evaluate = kernel.jitable(rebind(_declared_model, fns))
+    tag = g.DIGEST
+    evaluate = kernel.jitable(rebind(_model, fns, tag))
     body = rebind(_record_loop, {"_model": evaluate, "recursion": rec, "N_X": model.n,
-                                  "N_Y": model.m})
+                                  "N_Y": model.m}, tag)
     return cached_njit(body, "model", _bound_modules(model))
 
 
 def _compiled_for(model):
-    """``(loop, variant, sizes)`` of a model: the loop to call, its first argument and
-    ``(n, m, inputs, signals)``."""
-    if isinstance(model, cbers2.Cbers2Model):
-        return _record_loop, variant_code(model), (N_X, N_Y, 3, 3)
-    from ehf.models import declare
-    if isinstance(model, declare.Model):
-        return (compiled_loop(model), model.p,
-                (model.n, model.m, len(model.inputs), len(model.signals)))
-    raise ValueError(f"the compiled engine runs CBERS-2 and declared models "
-                     f"(ehf.models.declare), not {type(model).__name__}; use engine='numpy' "
-                     "(ehf.filters) for other models")
-
-
-def variant_code(model):
-    """The compiled loops' code of a CBERS-2 model variant: ``(kinematics, DSS, omega0)``."""
-    return (KINEMATICS[model.kinematics], DSS[model.dss], float(model.omega0))
+    """``(loop, sizes)`` of a model: its compiled loop and ``(n, m, inputs, signals)``."""
+    if getattr(model, "generated", None) is None:
+        raise ValueError(f"the compiled engine runs models with generated code (CBERS-2 and "
+                         f"declared models, ehf.models.declare), not {type(model).__name__}; "
+                         "use engine='numpy' (ehf.filters) for other models")
+    return compiled_loop(model), (model.n, model.m, len(model.inputs), len(model.signals))
 
 
 def weights(parameters, Q_gap):
@@ -400,9 +342,9 @@ def run(model, parameters, state, Y, U, S, DT, q_scale=None, substeps=None, gap_
 
     Parameters
     ----------
-    model : ehf.models.cbers2.Cbers2Model or ehf.models.declare.Model
-        A CBERS-2 variant (kinematics, DSS form, orbital rate), or any declared model,
-        whose loop is compiled for its own sizes on first use (:func:`compiled_loop`).
+    model : ehf.models.declare.Model or ehf.models.cbers2.Cbers2Model
+        Any model with generated code (a declared model, or a CBERS-2 variant), whose loop
+        is compiled for its own sizes on first use (:func:`compiled_loop`).
     parameters : ehf.core.recursion.Parameters
         The filter (its rung and every parameter), validated.
     state : ehf.core.recursion.State
@@ -436,7 +378,7 @@ def run(model, parameters, state, Y, U, S, DT, q_scale=None, substeps=None, gap_
         Eq. 15 failed under ``infeasible="raise"``, or the filter diverged; the same
         message as the reference engine.
     """
-    record_loop, variant, (n, m, n_u, n_s) = _compiled_for(model)
+    record_loop, (n, m, n_u, n_s) = _compiled_for(model)
     parameters.check_model(n, m)
     state.check(parameters)
     Y, U, S, DT = (np.ascontiguousarray(a, dtype=float) for a in (Y, U, S, DT))
@@ -455,7 +397,7 @@ def run(model, parameters, state, Y, U, S, DT, q_scale=None, substeps=None, gap_
     W = weights(p, Q_gap)
 
     for sl in loop.chunks(N, progress, NSUB):
-        record_loop(variant, Inputs(Y[sl], U[sl], S[sl], DT[sl], QS[sl], NSUB[sl], GQ[sl]), W,
+        record_loop(model.p, Inputs(Y[sl], U[sl], S[sl], DT[sl], QS[sl], NSUB[sl], GQ[sl]), W,
                     p.config, x, P, Pbar, lam, memory, state.k + sl.start,
                      Outputs(*(getattr(out, f)[sl] for f in Outputs._fields)), info)
         if int(info[0]) != OK:
@@ -465,26 +407,32 @@ def run(model, parameters, state, Y, U, S, DT, q_scale=None, substeps=None, gap_
     return out, recursion.State(x=x, P=P, Pbar=Pbar, lam=lam, k=state.k + N)
 
 
-@functools.partial(_jit, nrt=False)
-def _residual_loop(variant, X, Y, U, S, DT, out_w, out_v, fv, hv):
+def _residual_loop(p, X, Y, U, S, DT, out_w, out_v, fv, hv):
     """``w_k = x_k+1 - f(x_k, u_k)`` and ``v_k = y_k - h(x_k)`` along the states X
-    (``fv``, ``hv``: scratch of n and m)."""
-    n, m = N_X, N_Y
-    kin, dss, omega0 = variant
+    (``fv``, ``hv``: scratch of n and m); the template :func:`residual_loop` compiles."""
     for j in range(X.shape[0]):
-        if kin == 0:
-            _f_d(X[j], U[j], DT[j], omega0, fv)
-        else:
-            _f_p(X[j], U[j], DT[j], omega0, fv)
-        if dss == 0:
-            _h_c(X[j], S[j], hv)
-        else:
-            _h_p(X[j], S[j], hv)
+        _f(X[j], U[j], DT[j], p, fv)    # noqa: F821 -- bound by residual_loop
+        _h(X[j], S[j], p, hv)           # noqa: F821
         last = j + 1 == X.shape[0]      # w_N-1 reaches no estimation error
-        for a in range(n):              # loops: an array expression allocates at every step
+        for a in range(X.shape[1]):     # loops: an array expression allocates at every step
             out_w[j, a] = 0.0 if last else X[j + 1, a] - fv[a]
-        for a in range(m):
+        for a in range(Y.shape[1]):
             out_v[j, a] = Y[j, a] - hv[a]
+
+
+_RESIDUALS = {}
+
+
+def residual_loop(model):
+    """:func:`_residual_loop` compiled for ``model`` (its generated f and h), cached on disk."""
+    g = model.generated
+    with _LOCK:
+        if g.DIGEST not in _RESIDUALS:
+            for fn in (g.f, g.h):
+                kernel.jitable(fn)
+            _RESIDUALS[g.DIGEST] = cached_njit(rebind(_residual_loop, {"_f": g.f, "_h": g.h}, g.DIGEST),
+                                               "residuals", (sys.modules[__name__], g))
+    return _RESIDUALS[g.DIGEST]
 
 
 def disturbances(model, truth, Y, U, S, DT):
@@ -496,5 +444,6 @@ def disturbances(model, truth, Y, U, S, DT):
     """
     X, Y, U, S, DT = (np.ascontiguousarray(a, dtype=float) for a in (truth, Y, U, S, DT))
     w, v = np.empty_like(X), np.empty_like(Y)
-    _residual_loop(variant_code(model), X, Y, U, S, DT, w, v, np.empty(N_X), np.empty(N_Y))
+    residual_loop(model)(model.p, X, Y, U, S, DT, w, v, np.empty(X.shape[1]),
+                         np.empty(Y.shape[1]))
     return w, v

@@ -75,7 +75,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ehf.models.cbers2 import _generated as gen
 from ehf.core import loop as record_loop, recursion
 from ehf.core.recursion import GATE, FilterError, Parameters, RunResult, State
 
@@ -409,8 +408,7 @@ def run(model, parameters, state, ys, f_args=None, h_args=None, q_scale=None, su
         ``residual(a, b)`` for the measurements (default ``a - b``; see :func:`angle_residual`).
     engine : {"numpy", "numba"}
         The same functions run in Python (any model) or compiled with numba
-        (:func:`compiled_loop`: the :class:`ehf.models.cbers2.Cbers2Model` with the plain residual
-        only; ``f_args = (u_k, dt_k)``, ``h_args = (s_k,)``; ``progress`` every 4096 steps).
+        (:func:`compiled_loop`: models with generated code, with the plain residual only; ``f_args = (u_k, dt_k)``, ``h_args = (s_k,)``; ``progress`` every 4096 steps).
 
     Returns
     -------
@@ -436,12 +434,10 @@ def run(model, parameters, state, ys, f_args=None, h_args=None, q_scale=None, su
     nothing = np.full(parameters.m, np.nan)
     out = RunResult.kalman(N, parameters.n, parameters.m)
     if engine == "numba":
-        from ehf.models.cbers2 import Cbers2Model
-        from ehf.models.declare import Model
-        if not isinstance(model, (Cbers2Model, Model)) or residual is not None:
-            raise ValueError("the compiled UKF runs CBERS-2 and declared models "
-                             "(ehf.models.declare) with the plain residual only; use "
-                             "engine='numpy' for other models")
+        if getattr(model, "generated", None) is None or residual is not None:
+            raise ValueError("the compiled UKF runs models with generated code (CBERS-2 and "
+                             "declared models, ehf.models.declare) with the plain residual "
+                             "only; use engine='numpy' for other models")
         return _run_compiled(model, parameters, weights, state, ys, f_args, h_args,
                              (q_scale, substeps, gap_q, Q_gap), out, progress)
     if engine != "numpy":
@@ -468,58 +464,26 @@ def run(model, parameters, state, ys, f_args=None, h_args=None, q_scale=None, su
 
 # ----------------------------------------------------------------- the compiled engine
 
-def _cbers2_f(kin, x, u, dt, omega0):
-    """Eq. 16 (generated) at ``x``: ``kin`` 0 derived kinematics, 1 printed."""
-    out = np.empty(6)
-    if kin == 0:
-        gen.f_derived(x, u, dt, omega0, out)
-    else:
-        gen.f_printed(x, u, dt, omega0, out)
-    return out
-
-
-def _cbers2_h(dss, x, s):
-    """Eq. 17 (generated) at ``x``: ``dss`` 0 corrected sun vector, 1 printed."""
-    out = np.empty(4)
-    if dss == 0:
-        gen.h_corrected(x, s, out)
-    else:
-        gen.h_printed(x, s, out)
-    return out
-
-
-def _f_at(variant, x, u, dt):
-    """The model's f at ``x``: CBERS-2's variant ``(kinematics, DSS, omega0)`` (a declared
-    model's is :func:`_declared_f`, bound in by :func:`compiled_loop`)."""
-    return _cbers2_f(variant[0], x, u, dt, variant[2])
-
-
-def _h_at(variant, x, s):
-    """The model's h at ``x`` (CBERS-2's; a declared model's is :func:`_declared_h`)."""
-    return _cbers2_h(variant[1], x, s)
-
-
-def _declared_f(p, x, u, dt):
-    """A declared model's generated f (``_f``, bound by :func:`compiled_loop`), constants ``p``."""
+def _f_at(p, x, u, dt):
+    """The model's generated f (``_f``, bound by :func:`compiled_loop`) at ``x``, constants ``p``."""
     out = np.empty(x.size)
     _f(x, u, dt, p, out)                      # noqa: F821 -- bound by compiled_loop
     return out
 
 
-def _declared_h(p, x, s):
-    """A declared model's generated h (``_h`` and its size ``M``, bound by :func:`compiled_loop`)."""
+def _h_at(p, x, s):
+    """The model's generated h (``_h`` and its size ``M``, bound by :func:`compiled_loop`)."""
     out = np.empty(M)                         # noqa: F821
     _h(x, s, p, out)                          # noqa: F821
     return out
 
 
-def _compiled_step(variant, x, P, y, u, dt, s, sigma, Qk, R, gate):
+def _compiled_step(p, x, P, y, u, dt, s, sigma, Qk, R, gate):
     """:func:`step` on arrays with the plain residual (what the compiled loop runs): the
     same :func:`factor`, :func:`sigma_offsets`, :func:`update`, :func:`predict` in the same
     order, with the model's generated f and h (:func:`_f_at`, :func:`_h_at`).
 
-    ``variant`` is CBERS-2's :func:`ehf.filters.fast.variant_code` or a declared model's
-    constants, ``sigma`` the weights ``(Wm, Wc, c)`` (:class:`SigmaWeights`). Returns
+    ``p`` holds the model's constants, ``sigma`` the weights ``(Wm, Wc, c)`` (:class:`SigmaWeights`). Returns
     ``(status, detail, x_next, P_next, x_post, P_post, y_res, rejected)``.
     """
     Wm, Wc, c = sigma
@@ -535,7 +499,7 @@ def _compiled_step(variant, x, P, y, u, dt, s, sigma, Qk, R, gate):
         dX = sigma_offsets(L, c)
         Z = np.empty((dX.shape[0], m))
         for i in range(dX.shape[0]):
-            Z[i] = _h_at(variant, x + dX[i], s)
+            Z[i] = _h_at(p, x + dX[i], s)
         dZ = np.zeros_like(Z)
         for i in range(1, Z.shape[0]):
             dZ[i] = plain_residual(Z[i], Z[0])
@@ -550,13 +514,13 @@ def _compiled_step(variant, x, P, y, u, dt, s, sigma, Qk, R, gate):
     dX = sigma_offsets(L, c)
     FX = np.empty((dX.shape[0], n))
     for i in range(dX.shape[0]):
-        FX[i] = _f_at(variant, x_post + dX[i], u, dt)
+        FX[i] = _f_at(p, x_post + dX[i], u, dt)
     x_next, P_next = predict(FX, Wm, Wc, Qk)
     status = OK if finite(x_next, P_next, x_post, P_post) else NON_FINITE
     return status, 0, x_next, P_next, x_post, P_post, y_res, rejected
 
 
-def _loop(variant, inp, W, gate, sigma, x, P, memory, out, info):
+def _loop(p, inp, W, gate, sigma, x, P, memory, out, info):
     """The record loop of :func:`run`: :func:`_compiled_step` at every
     (sub-)step of the record ``inp`` (:data:`ehf.filters.fast.Inputs`) with the weights ``W``
     (:data:`ehf.filters.fast.Weights`), writing ``out`` (:data:`ehf.filters.fast.Outputs`); stops at a
@@ -570,7 +534,7 @@ def _loop(variant, inp, W, gate, sigma, x, P, memory, out, info):
             if i == 0:
                 out.x_prior[j] = x
             status, detail, x_n, P_n, x_post, P_post, y_res, rejected = _compiled_step(
-                variant, x, P, y, inp.U[j], inp.DT[j], inp.S[j], sigma, Qk, W.R, gate)
+                p, x, P, y, inp.U[j], inp.DT[j], inp.S[j], sigma, Qk, W.R, gate)
             if status != OK:
                 info[0], info[1], info[2] = status, j, detail
                 return
@@ -591,23 +555,21 @@ _COMPILED = {}
 _LOCK = threading.Lock()
 
 
-def compiled_loop(model=None):
-    """:func:`_loop` compiled with numba (the same functions; built once per process and
-    model).
+def compiled_loop(model):
+    """:func:`_loop` compiled with numba for ``model`` (the same functions; built once per
+    process and model).
 
-    CBERS-2's generated f and h are called by integer code (:data:`ehf.filters.fast.KINEMATICS`,
-    :data:`ehf.filters.fast.DSS`); a declared model's (:mod:`ehf.models.declare`) are bound
-    into the same code as :func:`ehf.filters.fast.compiled_loop` binds them, because
-    functions passed as arguments would defeat numba's on-disk cache. Only the plain
-    residual compiles; a custom ``residual`` runs on the numpy engine. The compiled code is
-    cached beside :mod:`ehf.filters.fast`'s, in a directory keyed by the sources it is
-    compiled from (this module, the generated model and :mod:`ehf.core.recursion`).
+    The model's generated f and h are bound into the same code as
+    :func:`ehf.filters.fast.compiled_loop` binds them, because functions passed as
+    arguments would defeat numba's on-disk cache. Only the plain residual compiles; a
+    custom ``residual`` runs on the numpy engine. The compiled code is cached beside
+    :mod:`ehf.filters.fast`'s, in a directory keyed by the sources it is compiled from
+    (this module, the generated model and :mod:`ehf.core.recursion`).
     """
-    key = None if model is None or getattr(model, "name", "cbers2") == "cbers2" \
-        else model.generated.DIGEST
+    key = model.generated.DIGEST
     with _LOCK:                            # the ladder's threads may ask at once
         if key not in _COMPILED:
-            _COMPILED[key] = _compile(model if key else None)
+            _COMPILED[key] = _compile(model)
     return _COMPILED[key]
 
 
@@ -615,28 +577,24 @@ _JITABLE = (plain_residual, cholesky, tril_inverse, factor, sigma_offsets, _bloc
             _spread, _weighted_cov, update, predict, finite)
 
 
-def _compile(model=None):
+def _compile(model):
     """Register the functions as jitable and make the cached dispatcher of :func:`_loop`
-    (for CBERS-2, or bound to a declared ``model``)."""
+    bound to ``model``."""
     from ehf.core import kernel
     from ehf.filters import fast                     # the compiled overloads of ehf.core.recursion
 
-    if model is None:
-        for fn in (gen.f_derived, gen.f_printed, gen.h_corrected, gen.h_printed, *_JITABLE,
-                   _cbers2_f, _cbers2_h, _f_at, _h_at, _compiled_step):
-            kernel.jitable(fn, nogil=True)
-        return fast.cached_njit(_loop, "ukf", (gen, recursion, sys.modules[__name__]))
     g = model.generated
     for fn in (g.f, g.h):
         kernel.jitable(fn)               # as ehf.filters.fast binds them: fills its buffer
     for fn in _JITABLE:
         kernel.jitable(fn, nogil=True)
     bound = {"_f": g.f, "_h": g.h, "M": model.m}
-    f_at = kernel.jitable(fast.rebind(_declared_f, bound), nogil=True)
-    h_at = kernel.jitable(fast.rebind(_declared_h, bound), nogil=True)
-    step_ = kernel.jitable(fast.rebind(_compiled_step, {"_f_at": f_at, "_h_at": h_at}),
+    tag = g.DIGEST
+    f_at = kernel.jitable(fast.rebind(_f_at, bound, tag), nogil=True)
+    h_at = kernel.jitable(fast.rebind(_h_at, bound, tag), nogil=True)
+    step_ = kernel.jitable(fast.rebind(_compiled_step, {"_f_at": f_at, "_h_at": h_at}, tag),
                            nogil=True)
-    return fast.cached_njit(fast.rebind(_loop, {"_compiled_step": step_}), "ukf",
+    return fast.cached_njit(fast.rebind(_loop, {"_compiled_step": step_}, tag), "ukf",
                             (g, recursion, sys.modules[__name__]))
 
 
@@ -646,8 +604,7 @@ def _run_compiled(model, parameters, weights, state, ys, f_args, h_args, plan, o
     q_scale, substeps, gap_q, Q_gap = plan
     from ehf.filters import fast
     N = ys.shape[0]
-    cbers = getattr(model, "name", "cbers2") == "cbers2"
-    n_u, n_s = (3, 3) if cbers else (len(model.inputs), len(model.signals))
+    n_u, n_s = len(model.inputs), len(model.signals)
     try:
         U = np.array([np.asarray(a[0], dtype=float) for a in f_args]).reshape(N, n_u)
         DT = np.array([float(a[1]) for a in f_args]).reshape(N)
@@ -655,16 +612,15 @@ def _run_compiled(model, parameters, weights, state, ys, f_args, h_args, plan, o
     except (TypeError, ValueError, IndexError) as exc:
         raise ValueError("the compiled UKF needs f_args = [(u_k, dt_k), ...] and h_args = "
                          f"[(s_k,), ...] of the model's sizes: {exc}") from None
-    loop = compiled_loop(None if cbers else model)
+    loop = compiled_loop(model)
     x, P = np.array(state.x, dtype=float), np.array(state.P, dtype=float)
     memory = recursion.gate_memory(parameters.m)
     info = np.zeros(3, dtype=np.int64)
-    variant = fast.variant_code(model) if cbers else model.p
     W = fast.weights(parameters, Q_gap)
     sigma = (weights.Wm, weights.Wc, weights.c)
 
     for sl in record_loop.chunks(N, progress, substeps):
-        loop(variant, fast.Inputs(ys[sl], U[sl], S[sl], DT[sl], q_scale[sl], substeps[sl],
+        loop(model.p, fast.Inputs(ys[sl], U[sl], S[sl], DT[sl], q_scale[sl], substeps[sl],
                                   gap_q[sl]), W, float(parameters.gate), sigma, x, P, memory,
              fast.Outputs(*(getattr(out, f)[sl] for f in fast.Outputs._fields)), info)
         if info[0] != OK:

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import hashlib
 import importlib.util
+import inspect
 import keyword
 import math
 import re
@@ -215,8 +216,10 @@ class Declaration:
 
     def digest(self):
         """A digest of everything the generated code depends on."""
+        # The code generator's source, not this whole module's: an edit elsewhere in this
+        # module leaves every generated model (CBERS-2's shipped ones too) as it is.
         parts = [self.name, sp.__version__, Path(codegen.__file__).read_text(),
-                 Path(__file__).read_text()]
+                 inspect.getsource(expressions), inspect.getsource(generate_source)]
         for group in (self.states, self.inputs, self.signals, self.constants):
             parts += [sp.srepr(v.symbol) for v in group]
         parts += [sp.srepr(e) for e in self.f] + [sp.srepr(m.expr) for m in self.measurements]
@@ -553,7 +556,29 @@ class Model:
 
 def model(name, states, measurements, rate=None, step=None, inputs=(), signals=(),
           constants=(), P0=None, Q=None, R=None, doc="", initial=None):
-    """Declare a model and make it ready to run: checked, derived, generated, imported.
+    """Declare a model and make it ready to run: checked (:func:`declaration`), derived,
+    generated, imported (:func:`from_declaration`).
+
+    Parameters and errors as :func:`declaration`.
+
+    Returns
+    -------
+    Model
+    """
+    return from_declaration(declaration(name, states, measurements, rate, step, inputs,
+                                        signals, constants, P0, Q, R, doc, initial))
+
+
+def from_declaration(d):
+    """The :class:`Model` of a checked :class:`Declaration`: its code generated (or found in
+    the cache) and imported."""
+    generated, source = generated_module(d)
+    return Model(name=d.name, declaration=d, generated=generated, source=source)
+
+
+def declaration(name, states, measurements, rate=None, step=None, inputs=(), signals=(),
+                constants=(), P0=None, Q=None, R=None, doc="", initial=None):
+    """Declare a model: every check that needs no derivative, nothing generated.
 
     Parameters
     ----------
@@ -578,7 +603,7 @@ def model(name, states, measurements, rate=None, step=None, inputs=(), signals=(
 
     Returns
     -------
-    Model
+    Declaration
 
     Raises
     ------
@@ -605,6 +630,4 @@ def model(name, states, measurements, rate=None, step=None, inputs=(), signals=(
     # Q may be singular (a state without process noise); P0 and R may not
     mats = {key: None if M is None else _spd(name, key, M, size, semidefinite=key == "Q")
             for key, M, size in (("P0", P0, n), ("Q", Q, n), ("R", R, m))}
-    d = Declaration(**{**d.__dict__, **mats})
-    generated, source = generated_module(d)
-    return Model(name=name, declaration=d, generated=generated, source=source)
+    return Declaration(**{**d.__dict__, **mats})

@@ -48,7 +48,7 @@ def energy(a, options, engine=ENGINE):
     if a.truth is None or np.any(a.substeps > 1):
         return None
     model = options.model()
-    if resolve_engine(engine) == "numba" and model.name == "cbers2":
+    if resolve_engine(engine) == "numba" and getattr(model, "generated", None) is not None:
         from ehf.filters import fast
         w, v = fast.disturbances(model, a.truth, a.y, a.u, a.s, a.dt)
     else:

@@ -227,14 +227,18 @@ terms; notebook 0 (section 9) shows how small those are on these data, so the ch
 
 ## What the package runs
 
-Sympy writes every expression above into `ehf/models/cbers2/_generated.py`, after common-subexpression
-elimination, as plain functions that fill preallocated arrays. Importing them needs no
-sympy, and a test regenerates the file and fails on any difference. `ehf.filters.fast` compiles the same
-functions with numba for the record loop. The start of the generated discrete map:
+CBERS-2 is declared as any model is (`derivation.declaration`, the same `ehf.models.declare` that
+notebook 6 uses for a model of your own): the expressions above, with each state's unit, each
+measurement's noise and the orbital rate as a constant. From the declaration, sympy writes every
+expression into `ehf/models/cbers2/_generated_<kinematics>_<dss>.py` (one file per variant), after
+common-subexpression elimination, as plain functions that fill preallocated arrays. Importing them
+needs no sympy, and a test regenerates the files and fails on any difference. `ehf.filters.fast`
+compiles the same functions with numba into the record loop of the variant a run uses. The start
+of the generated Jacobian F:
 """),
     code("""
 import inspect
-from ehf.models.cbers2 import _generated
-print("\\n".join(inspect.getsource(_generated.F_derived).splitlines()[:12]))
+generated = cbers2.model().generated
+print("\\n".join(inspect.getsource(generated.F).splitlines()[:12]))
 """),
 ]

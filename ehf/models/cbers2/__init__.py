@@ -2,8 +2,10 @@
 
 Everything that names or sizes something of the satellite lives here, once: the model,
 the simulator, the loader, the tuning and the figures read it from this module.
-The model functions of Eqs. 16-17 come from ``ehf/models/cbers2/_generated.py``, which
-``ehf.models.cbers2.derivation`` writes from the sympy model; importing this module needs numpy only.
+CBERS-2 is declared as any model is (:func:`ehf.models.cbers2.derivation.declaration`,
+:mod:`ehf.models.declare`), once per variant of Eqs. 16-17; the package ships each
+variant's generated module (``ehf/models/cbers2/_generated_<kinematics>_<dss>.py``), which
+``python -m ehf.models.cbers2.derivation`` writes, so importing this module needs numpy only.
 
 Units: state ``x = [phi, theta, psi, eps_x, eps_y, eps_z]`` in deg and deg/h; gyro
 outputs ``u = [g_x, g_y, g_z]`` in deg/s; ``dt`` in s; ``s`` the unit sun vector in the
@@ -19,13 +21,14 @@ Examples
 
 from __future__ import annotations
 
+import functools
+import importlib
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
-
-from ehf.models.cbers2 import _generated as gen
 
 MU_EARTH = 398600.4418          # km^3/s^2
 R_EARTH = 6378.137              # km, equatorial
@@ -75,6 +78,12 @@ def dss_angles(sb):
     y1 = np.degrees(np.arctan(-sb[:, 1] / (sb @ DSS1_BORESIGHT)))
     y2 = DSS2_CANT + np.degrees(np.arctan(sb[:, 0] / sb[:, 2]))
     return y1, y2
+
+
+@functools.cache
+def _generated(kinematics, dss):
+    """A variant's generated module (imported on first use: a run loads only its own)."""
+    return importlib.import_module(f"{__name__}._generated_{kinematics}_{dss}")
 
 
 def _vector(v, n, name):
@@ -127,10 +136,22 @@ class Cbers2Model:
             raise ValueError(f"dss must be one of {DSS_FORMS}, got {self.dss!r}")
         if not (math.isfinite(self.omega0) and self.omega0 > 0):
             raise ValueError(f"omega0 must be a positive rate in rad/s, got {self.omega0!r}")
-        k, d = self.kinematics, self.dss
-        for name, fn in (("_f", f"f_{k}"), ("_F", f"F_{k}"), ("_fH", f"f_hessians_{k}"),
-                         ("_h", f"h_{d}"), ("_H", f"H_{d}"), ("_hH", f"h_hessians_{d}")):
-            object.__setattr__(self, name, getattr(gen, fn))
+
+    @property
+    def generated(self):
+        """The variant's generated module, as a declared model's (:mod:`ehf.models.declare`):
+        ``f, F, f_hessians (x, u, dt, p, out)`` and ``h, H, h_hessians (x, s, p, out)``."""
+        return _generated(self.kinematics, self.dss)
+
+    @property
+    def source(self):
+        """The generated module's file."""
+        return Path(self.generated.__file__)
+
+    @property
+    def p(self):
+        """The constants of the generated functions: ``[omega0]``."""
+        return np.array([self.omega0])
 
     @property
     def x0(self):
@@ -159,32 +180,36 @@ class Cbers2Model:
         from ehf.models.cbers2.tuning import s_bar_matrix
         return s_bar_matrix(S_bar)
 
+    def _fill(self, name, args, shape):
+        """The generated function ``name`` at ``args`` (and the constants) into new zeros."""
+        out = np.zeros(shape)
+        getattr(self.generated, name)(*args, self.p, out)
+        return out
+
     def f(self, x, u, dt):
         """Discrete map of Eq. 16, ``x_{k+1} = f(x_k, u_k)`` over ``dt`` seconds -> (6,)."""
-        return self._f(_vector(x, 6, "x"), _vector(u, 3, "u"), float(dt), self.omega0,
-                       np.empty(6))
+        return self._fill("f", (_vector(x, 6, "x"), _vector(u, 3, "u"), float(dt)), (6,))
 
     def F(self, x, u, dt):
         """Jacobian ``df/dx`` -> (6, 6)."""
-        return self._F(_vector(x, 6, "x"), _vector(u, 3, "u"), float(dt), self.omega0,
-                       np.zeros((6, 6)))
+        return self._fill("F", (_vector(x, 6, "x"), _vector(u, 3, "u"), float(dt)), (6, 6))
 
     def f_hessians(self, x, u, dt):
         """Hessians ``d2f_i/dx2`` -> (6, 6, 6)."""
-        return self._fH(_vector(x, 6, "x"), _vector(u, 3, "u"), float(dt), self.omega0,
-                        np.zeros((6, 6, 6)))
+        return self._fill("f_hessians", (_vector(x, 6, "x"), _vector(u, 3, "u"), float(dt)),
+                          (6, 6, 6))
 
     def h(self, x, s):
         """Measurements of Eq. 17 (deg) for the sun vector ``s`` -> (4,)."""
-        return self._h(_vector(x, 6, "x"), _vector(s, 3, "s"), np.empty(4))
+        return self._fill("h", (_vector(x, 6, "x"), _vector(s, 3, "s")), (4,))
 
     def H(self, x, s):
         """Jacobian ``dh/dx`` -> (4, 6)."""
-        return self._H(_vector(x, 6, "x"), _vector(s, 3, "s"), np.zeros((4, 6)))
+        return self._fill("H", (_vector(x, 6, "x"), _vector(s, 3, "s")), (4, 6))
 
     def h_hessians(self, x, s):
         """Hessians ``d2h_i/dx2`` -> (4, 6, 6)."""
-        return self._hH(_vector(x, 6, "x"), _vector(s, 3, "s"), np.zeros((4, 6, 6)))
+        return self._fill("h_hessians", (_vector(x, 6, "x"), _vector(s, 3, "s")), (4, 6, 6))
 
 
 def model(dss=DSS_FORMS[0], kinematics=KINEMATICS[0], omega0=OMEGA0):
