@@ -118,6 +118,40 @@ def model():
         doc="An undamped pendulum seen through its bob's horizontal position (teaching).")
 
 
+def linear(F, H, name="linear", sigma0=1.0, walk=0.1, sigma=1.0):
+    """``x_{k+1} = F x_k``, ``y_k = H x_k`` as a declaration (:mod:`ehf.models.declare`): the
+    model of :class:`Linear`, run compiled like any declared model, on whose runs the
+    promise of Eq. 6 is a theorem (``Model.linear``).
+
+    States ``x1 ... xn`` and measurements ``y1 ... ym`` in unit "1"; ``sigma0``, ``walk`` and
+    ``sigma`` give the default P0, Q (per s) and R, each the same for every component.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> m = linear(np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[1.0, 0.0]]))
+    >>> m.linear, m.F([0.0, 0.0], [], 0.1).tolist()
+    (True, [[1.0, 0.1], [0.0, 1.0]])
+    """
+    import sympy as sp
+
+    from ehf.models import declare
+    F, H = np.atleast_2d(np.asarray(F, dtype=float)), np.atleast_2d(np.asarray(H, dtype=float))
+    n, m = F.shape[0], H.shape[0]
+    if F.shape != (n, n) or H.shape != (m, n):
+        raise ValueError(f"F must be n x n and H m x n, got {F.shape} and {H.shape}")
+    X = sp.Matrix(sp.symbols(f"x1:{n + 1}", real=True))
+    # sp.nsimplify keeps each entry as the number given (a Float would print its 17 digits)
+    Fs, Hs = (sp.Matrix(M.tolist()).applyfunc(sp.nsimplify) for M in (F, H))
+    reach = float(np.abs(H).sum(axis=1).max()) * 1e3 + 1.0
+    return declare.model(
+        name, states=[declare.State(x, "1", sigma0=sigma0, walk=walk) for x in X],
+        step=list(Fs * X),
+        measurements=[declare.Measurement(f"y{i + 1}", e, "1", sigma=sigma, range=(-reach, reach))
+                      for i, e in enumerate(Hs * X)],
+        doc="A linear model x_k+1 = F x_k, y_k = H x_k (teaching: the theorem's own case).")
+
+
 def simulate(seed=None, duration=None, dt=None):
     """A record of the declared pendulum with truth: released from 0.5 rad at rest, its bob
     read with :data:`BOB_SIGMA` noise; 30 s at :data:`DT` unless changed."""
