@@ -1,17 +1,26 @@
 """The package outside the source tree: a wheel from another directory, numba optional,
-no writable cache, the console script."""
+no writable cache, the console script; and what the package declares: its metadata and
+license, the pinned requirements split into running and testing, its citation."""
 
+import email.parser
 import os
+import re
 import subprocess
 import sys
 import sysconfig
+import tomllib
 import venv
 import zipfile
 from pathlib import Path
 
 import pytest
 
+import ehf
+
 REPO = Path(__file__).resolve().parents[1]
+PYPROJECT = tomllib.loads((REPO / "pyproject.toml").read_text())
+# Tools only the tests need (issue 23): what running needs must list none of them.
+TEST_TOOLS = {"pytest", "playwright", "nbval", "setuptools"}
 
 
 def clean_env(**changes):
@@ -43,6 +52,105 @@ def test_the_wheel_carries_the_records_and_the_data_card(wheel):
     for name in ("cbers2_default.csv", "cbers2_stress.csv", "README.md"):
         assert f"ehf/records/{name}" in names
     assert "ehf/models/cbers2/_generated.py" in names and "ehf/core/recursion.py" in names
+
+
+def test_the_wheel_declares_its_license_authors_and_a_description_that_stands_alone(wheel):
+    """The metadata an index shows: the license (expression and file), the authors, the
+    version of ehf/version.py, and a long description with no link relative to the
+    repository (README.md's would break off it); the notebooks, not shipped, are said to be
+    in a clone's notebooks/ folder."""
+    names = zipfile.ZipFile(wheel).namelist()
+    info = f"ehf-{ehf.__version__}.dist-info"
+    meta = email.parser.Parser().parsestr(zipfile.ZipFile(wheel).read(f"{info}/METADATA")
+                                          .decode("utf-8"))
+    assert meta["Version"] == ehf.__version__
+    assert meta["License-Expression"] == PYPROJECT["project"]["license"] == "BSD-3-Clause"
+    assert meta.get_all("License-File") == ["LICENSE"]
+    assert (zipfile.ZipFile(wheel).read(f"{info}/licenses/LICENSE").decode()
+            == (REPO / "LICENSE").read_text())
+    assert "BSD 3-Clause License" in (REPO / "LICENSE").read_text()
+    assert meta["Author"] == "the ehf authors"
+    assert "attitude estimation" in meta["Keywords"].split(",")
+    assert "Programming Language :: Python :: 3.11" in meta.get_all("Classifier")
+    assert not any(c.startswith("License ::") for c in meta.get_all("Classifier"))
+    for url in meta.get_all("Project-URL") or []:
+        assert re.search(r", https://", url), url
+    description = meta.get_payload()
+    assert meta["Description-Content-Type"] == "text/markdown" and "CBERS-2" in description
+    targets = (re.findall(r"\]\(([^)]*)\)", description)
+               + re.findall(r"""(?:src|href)=["']([^"']*)""", description))
+    assert all(target.startswith("https://") for target in targets), targets
+    shipped = any(name.endswith(".ipynb") for name in names)
+    assert shipped or "`notebooks/` folder" in description
+
+
+def normalized(name):
+    """A distribution's name as pip compares it (PEP 503)."""
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def requirement(spec):
+    """The distribution a requirement names: 'setuptools>=77' -> 'setuptools'."""
+    return normalized(re.match(r"[A-Za-z0-9._-]+", spec).group())
+
+
+def pins(path):
+    """name -> version of a requirements file in which every line is a comment or a pin."""
+    found = {}
+    for line in (REPO / path).read_text().splitlines():
+        if line and not line.startswith("#"):
+            name, version = re.fullmatch(r"([A-Za-z0-9._-]+)==([0-9][^\s;#]*)", line).groups()
+            found[normalized(name)] = version
+    return found
+
+
+def test_running_needs_no_test_tool_and_environment_txt_installs_both():
+    """environment.txt, which the README's install command and .ci/run use, is the pinned
+    runtime, the pinned test tools and the package; the runtime holds no test tool, and
+    every dependency pyproject.toml declares is pinned, in the file of its use."""
+    lines = [line for line in (REPO / "environment.txt").read_text().splitlines()
+             if line and not line.startswith("#")]
+    assert lines == ["-r requirements/run.txt", "-r requirements/test.txt", "-e ."]
+    running, testing = pins("requirements/run.txt"), pins("requirements/test.txt")
+    assert not running.keys() & TEST_TOOLS, sorted(running.keys() & TEST_TOOLS)
+    assert TEST_TOOLS <= testing.keys() and not running.keys() & testing.keys()
+    assert {"numpy", "sympy", "numba", "jupyterlab", "voila", "dask", "sphinx"} <= running.keys()
+    project = PYPROJECT["project"]
+    extras = project["optional-dependencies"]
+    runtime = project["dependencies"] + [r for k, v in extras.items() if k != "test" for r in v]
+    assert {requirement(r) for r in runtime} <= running.keys()
+    # the test extra: every other extra, and exactly the tools requirements/test.txt pins
+    assert {requirement(r) for r in extras["test"]} - {"ehf"} == testing.keys()
+    (itself,) = [r for r in extras["test"] if r.startswith("ehf[")]
+    assert set(itself[4:-1].split(",")) == set(extras) - {"test"}
+
+
+def test_citation_cff_cites_this_version_and_the_paper():
+    """CITATION.cff (Citation File Format 1.2.0) cites the workbook at this version and,
+    under references, the paper it reproduces; the README points to it. PyYAML comes
+    with dask and myst-parser, which requirements/run.txt pins."""
+    import yaml
+
+    text = (REPO / "CITATION.cff").read_text(encoding="utf-8")
+    cff = yaml.safe_load(text)
+    assert cff["cff-version"] == "1.2.0" and cff["type"] == "software"
+    assert {"message", "title", "authors"} <= cff.keys()
+    assert re.search(r"^version: (\S+)$", text, re.M).group(1) == str(cff["version"])
+    assert str(cff["version"]) == ehf.__version__
+    assert cff["license"] == PYPROJECT["project"]["license"]
+    (paper,) = [r for r in cff["references"]
+                if "Estimação de Atitude e Bias de Giros" in r["title"]]
+    assert paper["title"].startswith("O Filtro H∞ Estendido de Segunda Ordem")
+    assert [a["family-names"] for a in paper["authors"]] == ["Silva", "Kuga", "Zanardi"]
+    readme = (REPO / "README.md").read_text()
+    assert "CITATION.cff" in readme[readme.index("## How to cite"):]
+
+
+def test_what_a_wheel_build_leaves_in_the_checkout_is_ignored():
+    """pip wheel (the fixture above) writes build/ and ehf.egg-info/ into the checkout, and
+    python -m build writes dist/: git must not see them."""
+    ignored = set((REPO / ".gitignore").read_text().splitlines())
+    assert {"build/", "dist/", "*.egg-info/"} <= ignored
 
 
 @pytest.mark.slow
