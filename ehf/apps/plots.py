@@ -7,6 +7,8 @@ a matplotlib Figure. One colour per filter throughout.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from ehf.filters import registry
@@ -29,6 +31,21 @@ PAD = 0.6
 BUCKETS = 600
 
 
+def _edges(n, buckets):
+    """Bucket edges of ``n`` samples: ``buckets`` equal runs, or one sample each when
+    ``n <= 2 * buckets`` (a line that short is drawn whole)."""
+    return np.arange(n + 1) if n <= 2 * buckets else np.linspace(0, n, buckets + 1).astype(int)
+
+
+def _chunks(y, edges, lead=0):
+    """Each bucket's samples (and the ``lead`` samples before it) as the rows of one array:
+    ``(index, values)``, each ``(buckets, width)``; short rows repeat their last sample."""
+    start = np.maximum(edges[:-1] - lead, 0)
+    width = (edges[1:] - start).max()
+    idx = np.minimum(start[:, None] + np.arange(width), edges[1:, None] - 1)
+    return idx, y[idx]
+
+
 def envelope(x, y, buckets=BUCKETS):
     """A line's min/max envelope: for each of ``buckets`` equal runs of samples, its
     smallest and largest value (in time order), so that a drawn peak stays a peak.
@@ -48,10 +65,7 @@ def envelope(x, y, buckets=BUCKETS):
     n = x.size
     if n <= 2 * buckets:
         return x, y
-    edges = np.linspace(0, n, buckets + 1).astype(int)
-    width = np.diff(edges).max()
-    idx = np.minimum(edges[:-1, None] + np.arange(width), edges[1:, None] - 1)   # (buckets, width)
-    chunk = y[idx]
+    idx, chunk = _chunks(y, _edges(n, buckets))
     finite = np.isfinite(chunk)
     some = finite.any(axis=1)
     lo_i = np.where(some, np.nanargmin(np.where(finite, chunk, np.inf), axis=1), 0)
@@ -62,6 +76,197 @@ def envelope(x, y, buckets=BUCKETS):
     ys = np.column_stack([chunk[rows, first], chunk[rows, second]])
     ys[~some] = np.nan
     return xs, ys.ravel()
+
+
+#: A line *jitters* in a bucket when, within it (and from the sample before it), it moves
+#: over more than this share of its panel's height: its envelope there is a vertical bar,
+#: and a run of such bars is a solid block that hides whatever lies beneath.
+JITTER = 0.25
+#: The running means a jittering line may be drawn as, in minutes (:func:`traces`): the
+#: shortest that is *calm*, ...
+WINDOWS = (1.0, 2.0, 5.0, 10.0)
+#: ... whose median step from point to point is at most this share of the panel's height
+#: (a 1-min mean that still swings over the panel within a minute is a block of strokes).
+CALM = 0.02
+#: The longest window as a share of the record's span.
+LONGEST = 0.1
+#: :func:`trace`'s window when none is given (minutes).
+WINDOW = WINDOWS[0]
+
+
+class Trace(NamedTuple):
+    """A series as :func:`trace` draws it: the line ``(x, y)``, the envelope's points with
+    ``y`` the running mean where ``smoothed``; ``lo`` and ``hi``, the series' smallest and
+    largest value within the mean's window (centred on each point's bucket) where
+    ``smoothed``, NaN elsewhere (there the line itself shows them); the ``window`` of the
+    mean, in units of x."""
+
+    x: np.ndarray
+    y: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    smoothed: np.ndarray
+    window: float
+
+    @property
+    def calmness(self):
+        """The median step of the drawn mean between neighbouring smoothed points (0 when
+        nothing is smoothed): compared with :data:`CALM` of the panel's height."""
+        both = self.smoothed[1:] & self.smoothed[:-1]
+        steps = np.abs(np.diff(self.y))[both]
+        steps = steps[np.isfinite(steps)]
+        return float(np.median(steps)) if steps.size else 0.0
+
+
+def _spans(mask):
+    """Starts and (exclusive) ends of the runs of True in ``mask``."""
+    edge = np.diff(np.concatenate([[0], np.asarray(mask, dtype=np.int8), [0]]))
+    return np.flatnonzero(edge == 1), np.flatnonzero(edge == -1)
+
+
+def _without_short_runs(mask, shortest):
+    """``mask`` with its gaps shorter than ``shortest`` closed, then its runs shorter than
+    ``shortest`` dropped: a line drawn as its mean is not cut into pieces, and a brief
+    jitter (a transient) is drawn as it is, a spike the reader can read."""
+    n = mask.size
+    gaps = _spans(~mask)
+    inner = (gaps[0] > 0) & (gaps[1] < n) & (gaps[1] - gaps[0] < shortest)
+    mask = mask | _filled(n, gaps[0][inner], gaps[1][inner])
+    starts, ends = _spans(mask)
+    keep = ends - starts >= shortest
+    return _filled(n, starts[keep], ends[keep])
+
+
+def _filled(n, starts, ends):
+    """A mask of ``n`` that is True in ``[starts, ends)``."""
+    step = np.zeros(n + 1, dtype=np.int64)
+    np.add.at(step, starts, 1)
+    np.add.at(step, ends, -1)
+    return np.cumsum(step[:-1]) > 0
+
+
+class _Buckets(NamedTuple):
+    """What :func:`trace` needs of a series whatever the window: its envelope, and per
+    bucket its range (from the sample before it), sum and count of finite values, centre."""
+    x: np.ndarray                 # the envelope
+    y: np.ndarray
+    which: np.ndarray             # each envelope point's bucket
+    lo: np.ndarray
+    hi: np.ndarray
+    sums: np.ndarray
+    counts: np.ndarray
+    centre: np.ndarray
+    per_x: float                  # buckets per unit of x
+
+
+def _buckets(x, y, buckets):
+    """A series' :class:`_Buckets`, ``buckets`` of them (one a sample when it is short)."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    ex, ey = envelope(x, y, buckets)
+    n = y.size
+    if n < 2:
+        return _Buckets(ex, ey, *(np.zeros(0),) * 6, 0.0)
+    edges = _edges(n, buckets)
+    nb = edges.size - 1
+    _, chunk = _chunks(y, edges, lead=1)
+    finite = np.isfinite(chunk)
+    empty = ~finite.any(axis=1)
+    lo = np.where(finite, chunk, np.inf).min(axis=1)
+    hi = np.where(finite, chunk, -np.inf).max(axis=1)
+    lo[empty] = hi[empty] = np.nan
+    good = np.isfinite(y)
+    sums = np.add.reduceat(np.where(good, y, 0.0), edges[:-1])
+    counts = np.add.reduceat(good.astype(float), edges[:-1])
+    centre = np.add.reduceat(x, edges[:-1]) / np.diff(edges)
+    which = np.repeat(np.arange(nb), 2) if n > 2 * buckets else np.arange(n)
+    return _Buckets(ex, ey, which, lo, hi, sums, counts, centre,
+                    nb / (x[-1] - x[0]) if x[-1] > x[0] else 0.0)
+
+
+def _trace(b, height, window, jitter=JITTER):
+    """:func:`trace` of a series' :func:`_buckets`."""
+    nan = np.full(b.x.size, np.nan)
+    plain = Trace(b.x, b.y, nan, nan, np.zeros(b.x.size, dtype=bool), window)
+    nb = b.lo.size
+    if not nb or not height > 0:
+        return plain
+    with np.errstate(invalid="ignore"):
+        jittery = (b.hi - b.lo) > jitter * height            # NaN: False
+    k = max(1, int(round(window * b.per_x)))
+    k = min(k | 1, nb if nb % 2 else nb - 1)                 # odd, so the window is centred
+    ones = np.ones(k)
+    share = np.convolve(jittery, ones, "same") / np.convolve(np.ones(nb), ones, "same")
+    smooth = _without_short_runs(share > 0.5, 2 * k)
+    if not smooth.any():
+        return plain
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.convolve(b.sums, ones, "same") / np.convolve(b.counts, ones, "same")
+    lo, hi = _rolling(b.lo, k, np.fmin), _rolling(b.hi, k, np.fmax)   # over the same window
+    s = smooth[b.which] & np.isfinite(b.y)                   # a gap stays a gap
+    y = b.y.copy()
+    y[s] = np.interp(b.x[s], b.centre, mean)
+    return Trace(b.x, y, np.where(s, lo[b.which], np.nan), np.where(s, hi[b.which], np.nan),
+                 s, window)
+
+
+def _rolling(values, k, reduce):
+    """``reduce`` (``np.fmin`` or ``np.fmax``: NaN only where all are) over the centred
+    windows of ``k`` (odd) neighbours."""
+    from numpy.lib.stride_tricks import sliding_window_view
+    padded = np.pad(values, k // 2, constant_values=np.nan)
+    return reduce.reduce(sliding_window_view(padded, k), axis=1)
+
+
+def trace(x, y, height, buckets=BUCKETS, window=WINDOW, jitter=JITTER):
+    """How a series is drawn on a panel ``height`` tall: its :func:`envelope` where that
+    reads as a line; where it jitters (most buckets within about ``window`` of x move over
+    more than ``jitter * height``, :data:`JITTER`, for at least two windows), its running
+    mean over that window, with its min/max over the same window to fill beside it. All
+    in numpy on the buckets: beyond one pass over the samples, the cost does not grow with
+    them.
+
+    Parameters
+    ----------
+    x, y : ndarray, (N,)
+        ``x`` increasing (minutes in the figures).
+    height : float
+        The panel's y-range.
+    buckets : int
+    window : float
+        In units of ``x``; at least one bucket.
+    jitter : float
+
+    Returns
+    -------
+    Trace
+        At most ``2 * buckets`` points (``N`` when ``N <= 2 * buckets``).
+    """
+    return _trace(_buckets(x, y, buckets), height, window, jitter)
+
+
+def traces(series, buckets=BUCKETS, windows=WINDOWS, calm=CALM, longest=LONGEST):
+    """:func:`trace` of several series with one window for all, so that one legend entry
+    says what every panel's smoothed lines are: the shortest of ``windows`` (at most
+    ``longest`` of the longest series' span, and at least the first) at which every
+    smoothed line is calm (its :attr:`Trace.calmness` at most ``calm`` of its panel's
+    height), else the longest tried.
+
+    Parameters
+    ----------
+    series : list of (x, y, height)
+
+    Returns
+    -------
+    list of Trace
+    """
+    stats = [(_buckets(x, y, buckets), height) for x, y, height in series]
+    span = max((float(np.ptp(b.x)) for b, _ in stats if b.x.size), default=0.0)
+    tried = [w for w in windows if w <= longest * span] or list(windows[:1])
+    for window in tried:
+        drawn = [_trace(b, height, window) for b, height in stats]
+        if all(tr.calmness <= calm * height for tr, (_, height) in zip(drawn, stats)):
+            break
+    return drawn
 
 
 def band_envelope(minutes, sig3, buckets=BUCKETS):
@@ -102,15 +307,23 @@ def robust_range(reference, floor):
     return lo - pad, hi + pad
 
 
-def _limit(ax, lo, hi, unit, curves):
+def _limit(ax, lo, hi, unit, curves, more=()):
     """Fix the y-limits and say, above the panel (off the data), which curves run off them
-    and how far: right-aligned over the panel's top edge, the panel's title on the left."""
+    and how far, then the ``more`` notes (:func:`coincidence_notes`): right-aligned over
+    the panel's top edge, one a line (:func:`panel_notes`), the panel's title on the left."""
     ax.set_ylim(lo, hi)
-    notes = offscale_notes(lo, hi, unit, curves)
+    notes = offscale_notes(lo, hi, unit, curves) + list(more)
     if notes:
-        ax.text(1.0, 1.01, "\n".join(notes), transform=ax.transAxes, fontsize=7,
-                color="0.25", va="bottom", ha="right", gid="off-scale note")
+        # As the panel's right title: the constrained layout makes room for its lines.
+        ax.set_title("\n".join(notes), loc="right", fontsize=7, color="0.25",
+                     linespacing=1.1, gid="panel notes")
     return notes
+
+
+def panel_notes(ax):
+    """The notes :func:`_limit` wrote above ``ax``, one a line."""
+    text = ax.get_title(loc="right")
+    return text.splitlines() if text else []
 
 
 def _title(ax, text, **kw):
@@ -151,11 +364,33 @@ def _windows(record, t0):
             for k, v in data.sensor_windows(record, ("dss1", "dss2")).items()}
 
 
+#: The figure legend's font size, and a label's width per character in it (a generous
+#: average of DejaVu Sans'), for :func:`_legend_columns`.
+LEGEND_SIZE = 8
+_CHAR_EM = 0.6
+
+
+def _legend_columns(labels, width_pt, size=LEGEND_SIZE):
+    """The most columns (at most 8) in which a legend of ``labels`` fits in ``width_pt``
+    points, its entries filled column by column as matplotlib fills them; estimated from
+    the labels' lengths, so that finding it costs no drawing."""
+    entry = (2.0 + 0.8 + 2.0) * size                  # handle, its pad, the column spacing
+    widths = np.array([entry + _CHAR_EM * size * len(label) for label in labels])
+    for ncol in range(min(len(labels), 8), 1, -1):
+        rows = -(-len(labels) // ncol)
+        ncol_used = -(-len(labels) // rows)
+        if sum(widths[c * rows:(c + 1) * rows].max() for c in range(ncol_used)) <= width_pt:
+            return ncol_used
+    return 1
+
+
 def _figure_legend(fig, handles, labels=None, ncol=None):
-    """One legend for the whole figure, above its panels (off the data)."""
+    """One legend for the whole figure, above its panels (off the data), in as few rows
+    as fit the figure's width (:func:`_legend_columns`)."""
     labels = [h.get_label() for h in handles] if labels is None else labels
-    return fig.legend(handles, labels, loc="outside upper center", fontsize=8, frameon=False,
-                      ncol=ncol or min(len(handles), 8))
+    ncol = ncol or _legend_columns(labels, 0.97 * 72 * fig.get_figwidth())
+    return fig.legend(handles, labels, loc="outside upper center", fontsize=LEGEND_SIZE,
+                      frameon=False, ncol=ncol)
 
 
 def offscale_notes(lo, hi, unit, curves):
@@ -202,16 +437,24 @@ def _noted(estimates):
     return noted_filters(n for n, _ in _groups(estimates))
 
 
+def pale(color, share=0.15):
+    """``color`` at ``share`` of its strength over white, as an opaque colour: a fill in it
+    looks the same over a sun-sensor window's shade as off it (a translucent one blends
+    with the shade into a colour no filter and no legend swatch has)."""
+    from matplotlib.colors import to_rgb
+    return tuple(1.0 - share * (1.0 - c) for c in to_rgb(color))
+
+
 def _band_look(name, filled):
     """How ``name``'s +-3 sqrt(P) band is drawn: keywords of ``fill_between`` for the
-    ``filled`` filter (the first reference, the EKF when it ran), a light fill in its
-    colour; keywords of ``plot`` for every other one, its two edges in its colour and line
-    style, wider the lower its z-order, so that where two bands coincide the one below
-    shows on both sides of the one on top. Every band lies under every error curve.
-    (Translucent fills of every band would blend into grey, a colour no filter has.)"""
+    ``filled`` filter (the first reference, the EKF when it ran), an opaque pale fill in its
+    colour (:func:`pale`); keywords of ``plot`` for every other one, its two edges in its
+    colour and line style, wider the lower its z-order, so that where two bands coincide
+    the one below shows on both sides of the one on top. Every band lies under every error
+    curve. (Translucent fills of every band would blend into grey, a colour no filter has.)"""
     color, style = COLORS[name], STYLES[name]
     if name == filled:
-        return dict(facecolor=color, edgecolor="none", alpha=0.15, lw=0, zorder=0.5)
+        return dict(facecolor=pale(color), edgecolor="none", lw=0, zorder=0.5)
     return dict(color=color, ls=style["ls"], zorder=style["zorder"] - 1,
                 lw=0.8 + 2.0 * max(0.0, 2.5 - style["zorder"]))
 
@@ -233,42 +476,179 @@ def _band(ax, minutes, band, name, filled):
                  label=label)
 
 
+#: Each filter's hatch for the spread of a jittering line (:func:`trace`): hatches, unlike
+#: translucent fills, stay apart where two filters' spreads coincide (as the EHF's and the
+#: SOEHF's do), each in its filter's colour and direction.
+HATCHES = dict(zip(registry.NAMES, ("||||", "////", "\\\\\\\\", "----", "++++", "xxxx")))
+#: How strongly a spread's hatch is drawn.
+SPREAD_ALPHA = 0.45
+#: Two filters *coincide* on a panel when they are never further apart than this share of
+#: its height: the one on top hides the other, and a note says so (:func:`coincidence_notes`).
+COINCIDE = 0.01
+
+
+def line_look(name, **over):
+    """``name``'s line style (:data:`STYLES`, with ``over``), wider the lower its z-order
+    below the SOEHF's (as its band, :func:`_band_look`), so that where it coincides with a
+    filter drawn over it, it shows on both sides of that one's line."""
+    style = dict(STYLES[name], **over)
+    style["lw"] = style["lw"] + 1.2 * max(0.0, 2.5 - style["zorder"])
+    return style
+
+
+def _spread_look(name):
+    return dict(facecolor="none", edgecolor=COLORS[name], hatch=HATCHES.get(name, "...."),
+                lw=0, alpha=SPREAD_ALPHA, zorder=0.7)
+
+
+def spread_handle(name, window=WINDOW):
+    """The legend's swatch for ``name``'s hatched spread: a patch drawn as the spread is,
+    saying what its line is there."""
+    from matplotlib.patches import Patch
+    return Patch(label=f"{SHORT[name]} jittering: {window:g}-min mean, min–max hatched",
+                 **_spread_look(name))
+
+
+def _draw_traces(jobs, **over):
+    """Draw filters' series on their panels, one window for all (:func:`traces`): each
+    ``(ax, name, minutes, values, height)`` as its line and, where it jitters, its spread
+    hatched in its colour under every line (one artist, ``gid`` "spread <name>").
+
+    Returns
+    -------
+    list of Trace, in the order of ``jobs``; dict
+        The spreads' legend handles (:func:`spread_handle`) by filter, in drawing order.
+    """
+    drawn = traces([(m, y, height) for _, _, m, y, height in jobs])
+    handles = {}
+    for (ax, name, _, _, _), tr in zip(jobs, drawn):
+        ax.plot(tr.x, tr.y, color=COLORS[name], label=LABELS[name], **line_look(name, **over))
+        if tr.smoothed.any():
+            ax.fill_between(tr.x, tr.lo, tr.hi, gid=f"spread {name}", **_spread_look(name))
+            handles.setdefault(name, spread_handle(name, tr.window))
+    return drawn, handles
+
+
+def _apart(a, b):
+    """The largest distance between two series ``(t, y)`` at their common times (inf when
+    they have none)."""
+    (ta, ya), (tb, yb) = a, b
+    if ta.size == tb.size and np.array_equal(ta, tb):
+        d = np.abs(ya - yb)
+    else:
+        _, i, j = np.intersect1d(ta, tb, assume_unique=True, return_indices=True)
+        d = np.abs(ya[i] - yb[j])
+    d = d[np.isfinite(d)]
+    return float(d.max()) if d.size else np.inf
+
+
+def coincident(series, height, share=COINCIDE):
+    """The groups of filters a panel ``height`` tall cannot tell apart (never more than
+    ``share`` of it apart, :data:`COINCIDE`, from the group's first): ``[(names,
+    farthest apart)]``, groups of two or more only.
+
+    Parameters
+    ----------
+    series : iterable of (filter name, t, values)
+    height : float
+    share : float
+    """
+    groups = []                                  # [names, (t, y) of the first, apart]
+    for name, t, y in series:
+        t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+        for group in groups:
+            d = _apart(group[1], (t, y))
+            if d <= share * height:
+                group[0].append(name)
+                group[2] = max(group[2], d)
+                break
+        else:
+            groups.append([[name], (t, y), 0.0])
+    return [(names, apart) for names, _, apart in groups if len(names) > 1]
+
+
+def coincidence_notes(series, height, unit, share=COINCIDE):
+    """Notes for the filters a panel ``height`` tall cannot tell apart (:func:`coincident`):
+    "EHF, SOEHF coincide: at most 0.0012 deg/h apart", so that a reader who sees one line
+    knows the other lies beneath it.
+
+    Parameters
+    ----------
+    series : iterable of (filter name, t, values)
+    height : float
+    unit : str
+    share : float
+    """
+    return _coincidence_text(coincident(series, height, share), unit)
+
+
+def _coincidence_text(groups, unit):
+    return [f"{', '.join(SHORT[n] for n in names)} coincide: at most {apart:.2g} {unit} apart"
+            for names, apart in groups]
+
+
+def _notes(series, lo, hi, unit, reference, noted):
+    """A panel's off-scale curves (:func:`_limit`) and coincidence notes: the ``noted``
+    filters' curves, but for those that coincide with a ``reference`` filter that is not
+    noted, the EKF (what of them runs off scale is its excursion, cut on purpose)."""
+    groups = coincident(series, hi - lo)
+    silent = set(reference) - set(noted)
+    as_reference = {n for names, _ in groups if set(names) & silent for n in names}
+    curves = [(n, y) for n, _, y in series if n in noted and n not in as_reference]
+    return curves, _coincidence_text(groups, unit)
+
+
 def estimates_by_axis(estimates, record=None, axis=0):
     """Paper Figures 2-4: one axis' angle (left) and gyro bias (right), all filters and truth.
 
     The y-limits come from the truth and the reference filter (the EKF), so that a filter
     far off does not flatten the others; what of the other filters runs off scale is named
-    in the panel (:func:`_noted`).
+    above the panel (:func:`_noted`). A filter that jitters is drawn as its running mean,
+    its spread hatched (:func:`traces`), and filters that coincide are named.
     """
     angle, bias, word, letter = AXES[axis]
     fig, ax = _figure(1, 2)
     t0 = float(estimates["t"].min())
     has_truth = record is not None and f"{angle}_true" in record
+    groups = _groups(estimates)
     reference, noted = _reference(estimates), _noted(estimates)
     windows = _windows(record, t0)
+    panels, jobs = [], []
     for a, col in zip(ax[0], (angle, bias)):
         shade_windows(a, windows)
-        scale, curves = [], []
-        for name, g in _groups(estimates):
-            a.plot(*envelope(_minutes(g["t"], t0), g[col]), color=COLORS[name],
-                   label=LABELS[name], **STYLES[name])
-            if name in noted:
-                curves.append((name, g[col]))
-            if name in reference:
-                scale.append(g[col])
+        scale = [g[col] for name, g in groups if name in reference]
         if has_truth:
+            scale.append(record[f"{col}_true"])
             a.plot(*envelope(_minutes(record["t"], t0), record[f"{col}_true"]),
                    color=COLORS["truth"], label=LABELS["truth"], **STYLES["truth"])
-            scale.append(record[f"{col}_true"])
-        floor = 0.05 if col == angle else 0.2
-        _limit(a, *robust_range(scale, floor), UNITS[col], curves)
+        lo, hi = robust_range(scale, 0.05 if col == angle else 0.2)
+        series = [(name, g["t"].to_numpy(dtype=float), g[col].to_numpy(dtype=float))
+                  for name, g in groups]
+        jobs += [(a, name, _minutes(t, t0), y, hi - lo) for name, t, y in series]
+        panels.append((a, col, lo, hi, series))
+    _, spreads = _draw_traces(jobs)
+    for a, col, lo, hi, series in panels:
+        _limit(a, lo, hi, UNITS[col], *_notes(series, lo, hi, UNITS[col], reference, noted))
     ax[0, 0].set(ylabel=f"{SYMBOLS[angle]} [deg]", xlabel="time [min]")
     ax[0, 1].set(ylabel=f"{SYMBOLS[bias]} [deg/h]", xlabel="time [min]")
     _title(ax[0, 0], f"{word} angle")
     _title(ax[0, 1], f"gyro bias about {letter}")
-    handles = ax[0, 1].get_legend_handles_labels()[0] + window_handles(windows)
+    handles = _filter_handles(ax[0, 1]) + _in_order(spreads) + window_handles(windows)
     _figure_legend(fig, handles)
     return fig
+
+
+def _filter_handles(ax):
+    """``ax``'s labelled lines as legend handles: the filters' in the registry's order,
+    then the truth."""
+    handles = {h.get_label(): h for h in ax.get_legend_handles_labels()[0]}
+    order = [LABELS[n] for n in registry.NAMES] + [LABELS["truth"]]
+    return [handles[label] for label in order if label in handles]
+
+
+def _in_order(handles):
+    """``{filter: handle}`` as a list in the registry's order."""
+    return [handles[n] for n in registry.NAMES if n in handles]
 
 
 def P_diagonal(estimates, states=("phi", "theta", "psi")):
@@ -332,9 +712,11 @@ def true_errors(estimates, record, states=STATE, clip=None, units=None, labels=N
 
     The y range of each panel comes from the reference filter's errors and band (the EKF),
     so a diverging filter does not flatten the others, and which of the other filters runs
-    off scale is named in the panel (:func:`_noted`); ``clip`` (state -> half-range) fixes
-    it instead. The reference's band is filled, the others' are outlined in their colour
-    and line style (:func:`_band_look`), and the legend shows each band as it is drawn.
+    off scale is named above the panel (:func:`_noted`); ``clip`` (state -> half-range)
+    fixes it instead. The reference's band is filled, the others' are outlined in their
+    colour and line style (:func:`_band_look`), and the legend shows each band as it is
+    drawn. A filter that jitters is drawn as its running mean, its spread hatched
+    (:func:`traces`), and filters that coincide are named.
     ``units`` and ``labels`` (state -> text): a declared model's; CBERS-2's by default.
     """
     units, labels = units or UNITS, labels or SYMBOLS
@@ -342,41 +724,42 @@ def true_errors(estimates, record, states=STATE, clip=None, units=None, labels=N
     fig, ax = _figure(rows, cols, sharex=True)
     t0 = float(estimates["t"].min())
     t_true = record["t"].to_numpy(dtype=float)
+    groups = _groups(estimates)
     reference, noted = _reference(estimates), _noted(estimates)
     windows = _windows(record, t0)
-    bands = {}
+    bands, panels, jobs = {}, [], []
     for a, col in zip(ax.flat, states):
         shade_windows(a, windows)
-        scale, curves = [], []
-        for name, g in _groups(estimates):
+        series, scale = [], []
+        for name, g in groups:
             t = g["t"].to_numpy(dtype=float)
-            err = g[col].to_numpy() - np.interp(t, t_true, record[f"{col}_true"])
-            band = 3 * np.sqrt(g[f"P_{col}"].to_numpy())
-            m = _minutes(t, t0)
-            a.plot(*envelope(m, err), color=COLORS[name], label=LABELS[name],
-                   **dict(STYLES[name], lw=0.8))
-            bands[name] = _band(a, m, band, name, reference[0])
-            if name in noted:
-                curves.append((name, err))
+            err = g[col].to_numpy(dtype=float) - np.interp(t, t_true, record[f"{col}_true"])
+            band = 3 * np.sqrt(g[f"P_{col}"].to_numpy(dtype=float))
+            series.append((name, t, err))
+            bands[name] = _band(a, _minutes(t, t0), band, name, reference[0])
             if name in reference:
                 half = t >= t[0] + 0.5 * (t[-1] - t[0])     # after the initial transient
                 scale += [err[half], band[half], -band[half]]
-        a.axhline(0, color="grey", lw=0.5)
         if clip and col in clip:
             lo, hi = -clip[col], clip[col]
         else:
             lo, hi = robust_range(scale, 1e-3)
             lim = max(abs(lo), abs(hi))
             lo, hi = -lim, lim
-        _limit(a, lo, hi, units[col], curves)
+        jobs += [(a, name, _minutes(t, t0), err, hi - lo) for name, t, err in series]
+        panels.append((a, col, lo, hi, series))
+        a.axhline(0, color="grey", lw=0.5)
+    _, spreads = _draw_traces(jobs, lw=0.8)
+    for a, col, lo, hi, series in panels:
+        _limit(a, lo, hi, units[col], *_notes(series, lo, hi, units[col], reference, noted))
         _title(a, f"error of {labels[col]}")
         a.set(ylabel=f"[{units[col]}]")
     for a in ax.flat[len(states):]:
         a.set_visible(False)
     for a in ax[-1]:
         a.set_xlabel("time [min]")
-    handles = ax[0, 0].get_legend_handles_labels()[0] + list(bands.values()) + \
-        window_handles(windows)
+    handles = _filter_handles(ax[0, 0]) + [bands[n] for n in registry.NAMES if n in bands] + \
+        _in_order(spreads) + window_handles(windows)
     _figure_legend(fig, handles)
     return fig
 
