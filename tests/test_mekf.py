@@ -1,15 +1,19 @@
-"""The multiplicative EKF: its generated model, its quaternion algebra, and how it runs."""
+"""The multiplicative EKF: its generated model, its quaternion algebra, and how it runs, on
+CBERS-2 and on any model that declares an attitude (ehf.models.attitude)."""
 
 import numpy as np
 import pytest
 
 from ehf.filters import mekf
+from ehf.models import attitude, cbers2
 from ehf.models.cbers2 import derivation, simulate as sim, tuning
 from ehf.runs import metrics, pipeline
 from ehf.runs.options import Options
 from ehf.core.recursion import Parameters
 
 RNG = np.random.default_rng(7)
+#: The MEKF's functions bound to CBERS-2's default variant.
+CB = mekf.bound(cbers2.model())
 
 
 def skew(v):
@@ -27,21 +31,29 @@ def random_attitude(scale=40.0):
     return mekf.quat_from_euler(RNG.uniform(-scale, scale, 3))
 
 
-def test_generated_mekf_code_is_current():
-    """The committed ehf/models/cbers2/_generated_mekf.py is exactly what the sympy derivation produces."""
-    assert derivation.generated_mekf_path().read_text() == derivation.generate_mekf_source()
+def test_the_mekf_model_is_generated_from_cbers2s_attitude_declaration():
+    """CBERS-2's MEKF functions are in each variant's generated module (checked current by
+    tests/test_model.py), from the attitude it declares; the model says the MEKF runs it."""
+    m = cbers2.model()
+    assert m.attitude and m.generated.ATTITUDE
+    d = derivation.declaration()
+    assert d.attitude is not None and tuple(d.attitude.frame_rate) == (0, -derivation.omega0, 0)
+    assert float(m.generated.MEKF_ANGLE) == pytest.approx(np.pi / 180)
 
 
 def test_error_dynamics_are_the_textbook_ones():
-    """da/dt = -[w x] a - db (Markley & Crassidis 2014, Eq. 6.60), whatever the orbital rate."""
+    """da/dt = -[w x] a - db (Markley & Crassidis 2014, Eq. 6.60), whatever the reference
+    frame's rate, in the units of the declaration (deg, deg/h; and rad, rad/s)."""
     import sympy as sp
-    A = derivation.mekf_error_dynamics()
-    d = derivation
-    w = (d.U - d.EPS_HAT / d.HOUR) * d.DEG                     # rad/s
-    expected = sp.zeros(6, 6)
-    expected[:3, :3] = -d.skew(w)
-    expected[:3, 3:] = -sp.eye(3) / d.HOUR
-    assert sp.simplify(A - expected) == sp.zeros(6, 6)
+    u = sp.Matrix(sp.symbols("u1:4", real=True))
+    eps = sp.Matrix(sp.symbols("e1:4", real=True))
+    for angle, bias, k_b in (("deg", "deg/h", sp.Rational(1, 3600)), ("rad", "rad/s", 1)):
+        w = attitude.RATE_UNITS["deg/s"] * u - attitude.RATE_UNITS[bias] * eps   # rad/s
+        A = attitude.error_dynamics(w, attitude.RATE_UNITS[bias], angle)
+        expected = sp.zeros(6, 6)
+        expected[:3, :3] = -attitude.skew(w)
+        expected[:3, 3:] = -sp.eye(3) * k_b
+        assert sp.simplify(A - expected) == sp.zeros(6, 6), angle
 
 
 def test_quaternion_algebra():
@@ -70,15 +82,19 @@ def test_H_and_E_match_finite_differences_of_the_exact_model(scale):
             if sb[2] < -0.3 and abs(0.5 * sb[0] - 0.866 * sb[2]) > 0.3:
                 break
 
+        g, p = cbers2.model().generated, cbers2.model().p
+
         def h(a_deg):
-            Ct = expm_skew(np.radians(a_deg)) @ C
-            return mekf.gen.mekf_h(Ct @ s, Ct, np.empty(4))
+            out = np.empty(4)
+            g.mekf_h(expm_skew(np.radians(a_deg)) @ C, s, p, out)
+            return out
 
         def euler(a_deg):
             return mekf.euler_from_matrix(expm_skew(np.radians(a_deg)) @ C)
 
-        H = mekf.gen.mekf_H(sb, C, np.zeros((4, 6)))
-        E = mekf.euler_transform(C)[:3, :3]
+        H = np.zeros((4, 6))
+        g.mekf_H(C, s, p, H)
+        E = CB.euler_transform(C)[:3, :3]
         step = 1e-4
         for j in range(3):
             e = np.zeros(3)
@@ -86,8 +102,9 @@ def test_H_and_E_match_finite_differences_of_the_exact_model(scale):
             np.testing.assert_allclose((h(e) - h(-e)) / (2 * step), H[:, j], atol=1e-6)
             np.testing.assert_allclose((euler(e) - euler(-e)) / (2 * step), E[:, j], atol=1e-6)
         assert np.all(H[:, 3:] == 0)
-        np.testing.assert_allclose(mekf.gen.mekf_h(sb, C, np.empty(4))[2:],
-                                   mekf.euler_from_matrix(C)[:2], atol=1e-12)
+        at_C = np.empty(4)
+        g.mekf_h(C, s, p, at_C)
+        np.testing.assert_allclose(at_C[2:], mekf.euler_from_matrix(C)[:2], atol=1e-12)
 
 
 def test_propagation_follows_the_true_attitude_with_true_rates():
@@ -98,8 +115,8 @@ def test_propagation_follows_the_true_attitude_with_true_rates():
     q, b = mekf.quat_from_euler(a.truth[0, :3]), a.truth[0, 3:].copy()
     worst = 0.0
     for k in range(len(a.t) - 1):
-        q = mekf.kernel(q, b, np.eye(6), np.full(4, np.nan), a.u[k], a.dt[k], a.s[k],
-                        sim.OMEGA0, np.zeros((6, 6)), np.eye(4), np.inf)[1]
+        q = CB.kernel(q, b, np.eye(6), np.full(4, np.nan), a.u[k], a.dt[k], a.s[k],
+                      cbers2.model().p, np.zeros((6, 6)), np.eye(4), np.inf)[1]
         err = mekf.euler_from_matrix(mekf.attitude_matrix(q)) - a.truth[k + 1, :3]
         worst = max(worst, np.abs(err).max())
     assert 0.005 < worst < 0.02
@@ -175,7 +192,7 @@ def test_missing_measurements_and_the_gate():
     y[10:20] = np.nan                           # nothing at all for 10 steps
     y[30, 0] += 10.0                            # a 10 deg outlier: 200 sigma
     p = Options().parameters("mekf", dt=a.dt_nominal)
-    res, _ = mekf.run(p, Options().initial_state(), y, a.u, a.dt, a.s)
+    res, _ = mekf.run(None, p, Options().initial_state(), y, a.u, a.dt, a.s)
     assert np.all(np.isnan(res.innovation[10:20]))
     assert res.rejected[30, 0] and not res.rejected[30, 1:].any()
     assert res.rejected.sum() == 1
@@ -187,7 +204,7 @@ def test_missing_measurements_and_the_gate():
 def test_refuses_hinf_parameters_and_bad_states():
     P0, Q, R = tuning.default_tuning(0.5)
     with pytest.raises(ValueError, match="Kalman filter"):
-        mekf.run(Parameters(Q=Q, R=R, hinf=True, gamma=1e-3), mekf.MekfState.initial(
+        mekf.run(None, Parameters(Q=Q, R=R, hinf=True, gamma=1e-3), mekf.MekfState.initial(
             np.zeros(6), P0), np.zeros((2, 4)), np.zeros((2, 3)), np.ones(2), np.ones((2, 3)))
     with pytest.raises(ValueError, match="6 values"):
         mekf.MekfState.initial(np.zeros(5), P0)
@@ -212,8 +229,8 @@ def test_the_slew_scenario_turns_the_body_and_the_gyros_see_it():
     q, b = mekf.quat_from_euler(a.truth[k0, :3]), a.truth[k0, 3:].copy()
     worst = 0.0
     for k in range(k0, k1):
-        q = mekf.kernel(q, b, np.eye(6), np.full(4, np.nan), a.u[k], a.dt[k], a.s[k],
-                        sim.OMEGA0, np.zeros((6, 6)), np.eye(4), np.inf)[1]
+        q = CB.kernel(q, b, np.eye(6), np.full(4, np.nan), a.u[k], a.dt[k], a.s[k],
+                      cbers2.model().p, np.zeros((6, 6)), np.eye(4), np.inf)[1]
         err = mekf.euler_from_matrix(mekf.attitude_matrix(q)) - a.truth[k + 1, :3]
         worst = max(worst, np.abs(err).max())
     assert worst < 0.01
@@ -234,3 +251,32 @@ def test_a_bridged_gap_runs_the_same_in_both_engines():
     gain = r_np.P_diag[k + 1, :3] - r_np.P_diag[k, :3]
     ordinary = np.abs(r_np.P_diag[k, :3] - r_np.P_diag[k - 1, :3])
     assert np.all(gain > 0) and np.all(gain > 10 * ordinary), (gain, ordinary)
+
+
+def test_the_mekf_runs_a_declared_model_with_an_attitude_on_both_engines():
+    """The small satellite declares its attitude (an inertial reference, the magnetometer and
+    sun sensor written with the attitude matrix): the MEKF runs it, its engines agree, and
+    its attitude errors are those of the EKF on the same record (both about 0.02 deg)."""
+    from ehf import data
+    from ehf.models import catalog
+    m = catalog.get("smallsat")
+    assert m.attitude
+    a = pipeline.arrays(data.load(data.shipped("default", "smallsat"), model=m), model=m)
+    o = Options(model_name="smallsat")
+    r_np = pipeline.run_arrays(a, "mekf", o, engine="numpy")
+    r_nb = pipeline.run_arrays(a, "mekf", o, engine="numba")
+    np.testing.assert_allclose(r_nb.x, r_np.x, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(r_nb.P_diag, r_np.P_diag, rtol=1e-9, atol=1e-14)
+    ekf = pipeline.run_arrays(a, "ekf", o)
+    half = slice(len(a.t) // 2, None)
+    rmse = {name: np.sqrt(np.mean((r.x[half] - a.truth[half]) ** 2, axis=0))
+            for name, r in (("mekf", r_nb), ("ekf", ekf))}
+    assert np.all(rmse["mekf"][:3] < 0.05), rmse
+    assert np.all(rmse["mekf"][:3] < 1.5 * rmse["ekf"][:3]), rmse
+
+
+def test_a_model_without_an_attitude_is_refused_in_one_line():
+    from ehf.models import catalog
+    m = catalog.get("pendulum")
+    with pytest.raises(ValueError, match="declares none"):
+        mekf.bound(m)

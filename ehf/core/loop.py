@@ -8,12 +8,16 @@ bridged, :func:`ehf.core.recursion.step_plan`), and a run that stops raises a
 :func:`drive` is that loop for the engines driven from Python (the reference EKF / EHF /
 SOEHF of :mod:`ehf.filters`, and the UKF and MEKF on the numpy engine); the compiled
 engines run their loop in chunks of :data:`CHUNK` steps from :func:`chunks` and attach
-the partial result with :func:`raise_with_partial`.
+the partial result with :func:`raise_with_partial`. :func:`rebind` gives a loop's code
+(or a step's) other callees: how the engines bind one template to each model's generated
+functions.
 
 Nothing here imports numba.
 """
 
 from __future__ import annotations
+
+import types
 
 import numpy as np
 
@@ -95,3 +99,20 @@ def raise_with_partial(fail, out, done):
     except FilterError as exc:
         exc.partial = out.head(done)
         raise
+
+
+def rebind(fn, names, tag):
+    """``fn`` with its globals extended by ``names``: the same code, other callees, named
+    ``<name>_<tag>``.
+
+    The name must differ per binding (``tag``: the model's digest). numba names the machine
+    code of a function by its qualified name and a counter that restarts in every process,
+    so two bindings of one function compiled in different processes and loaded from the
+    on-disk cache into a third would share a symbol, and one model's loop would call the
+    other's functions.
+    """
+    fn = getattr(fn, "py_func", fn)
+    bound = types.FunctionType(fn.__code__, {**fn.__globals__, **names}, f"{fn.__name__}_{tag}",
+                               fn.__defaults__, fn.__closure__)
+    bound.__qualname__ = f"{fn.__qualname__}_{tag}"
+    return bound

@@ -30,7 +30,6 @@ import re
 import sys
 import threading
 import time
-import types
 from collections import namedtuple
 from pathlib import Path
 
@@ -39,6 +38,7 @@ import numba
 from numba.extending import register_jitable
 
 from ehf.core import cache, kernel, loop, recursion  # kernel: hands recursion's twins to numba
+from ehf.core.loop import rebind
 from ehf.core.recursion import OK, RunResult
 
 #: Steps per compiled call (:data:`ehf.core.loop.CHUNK`).
@@ -270,23 +270,6 @@ def _record_loop(p, inp, W, CFG, x, P, Pbar, lam, memory, k0, out, info):
 
 _LOOPS = {}
 _LOCK = threading.Lock()
-
-
-def rebind(fn, names, tag):
-    """``fn`` with its globals extended by ``names``: the same code, other callees, named
-    ``<name>_<tag>``.
-
-    The name must differ per binding (``tag``: the model's digest). numba names the machine
-    code of a function by its qualified name and a counter that restarts in every process,
-    so two bindings of one function compiled in different processes and loaded from the
-    on-disk cache into a third would share a symbol, and one model's loop would call the
-    other's functions.
-    """
-    fn = getattr(fn, "py_func", fn)
-    bound = types.FunctionType(fn.__code__, {**fn.__globals__, **names}, f"{fn.__name__}_{tag}",
-                               fn.__defaults__, fn.__closure__)
-    bound.__qualname__ = f"{fn.__qualname__}_{tag}"
-    return bound
 
 
 def compiled_loop(model):

@@ -1,9 +1,12 @@
-"""The multiplicative extended Kalman filter (MEKF) for CBERS-2: quaternion attitude, no small angles.
+"""The multiplicative extended Kalman filter (MEKF): quaternion attitude, no small angles.
 
 The spacecraft-attitude standard (Lefferts, Markley & Shuster, "Kalman filtering for
 spacecraft attitude estimation", JGCD 5(5), 1982; Markley & Crassidis, *Fundamentals of
-Spacecraft Attitude Determination and Control*, 2014, ch. 6), fed the same gyro, DSS and
-IRES data as the Euler-angle filters and reported in their coordinates.
+Spacecraft Attitude Determination and Control*, 2014, ch. 6), fed the same data as the
+Euler-angle filters and reported in their coordinates. It runs any model that declares an
+attitude (:class:`ehf.models.attitude.Attitude`: a 3-2-1 attitude and three gyro biases
+as its state, the gyro as its input): CBERS-2, whose case the text below describes, and
+the small satellite of :mod:`ehf.models.smallsat`.
 
 What it estimates
 -----------------
@@ -17,14 +20,14 @@ What it estimates
   rotation vector, in the body frame), and the bias error ``db`` (deg/h). ``P`` is the
   covariance of ``(a, db)``.
 
-Model (``ehf.models.cbers2.derivation``, generated into ``ehf/models/cbers2/_generated_mekf.py``)
--------------------------------------------------------------------------------------------------
+Model (:mod:`ehf.models.attitude`, generated into the model's module: ``mekf_h`` ... ``mekf_frame``)
+-------------------------------------------------------------------------------------------------------
 * **Propagation, exact for rates constant over the sample.** With ``w = g - eps`` the gyro
   rate w.r.t. inertial space (deg/s) and ``w_oi = [0, -omega0, 0]`` the orbital frame's rate
   in itself: ``A_k+1 = exp(-[w dt x]) A_k exp([w_oi dt x])``, i.e.
   ``q_k+1 = dq(w dt) (x) q_k (x) dq(-w_oi dt)``. No angle is assumed small; the node
   precession of the orbit plane is left out, as Eq. 16 leaves it out.
-* **Error dynamics** (derived with sympy, :func:`ehf.models.cbers2.derivation.mekf_error_dynamics`):
+* **Error dynamics** (derived with sympy, :func:`ehf.models.attitude.error_dynamics`):
   ``da/dt = -[w x] a - db``, ``d(db)/dt = 0``; ``F = I + dt A`` over one sample.
 * **Measurements**: Eq. 17's geometry written with the attitude matrix, exact: DSS1 and
   DSS2 from the body-frame sun vector ``A(q) s``, the IRES as the exact 3-2-1 roll and
@@ -58,13 +61,12 @@ from __future__ import annotations
 
 import math
 import sys
+import threading
 from dataclasses import dataclass
 
 import numpy as np
 
-from ehf.models.cbers2 import _generated_mekf as gen
 from ehf.core import loop as record_loop, recursion
-from ehf.models.cbers2 import OMEGA0
 from ehf.core.recursion import Parameters, RunResult
 
 __all__ = ["MekfState", "run", "step", "quat_multiply", "quat_from_rotation",
@@ -77,7 +79,9 @@ OK, NOT_PD, NON_FINITE = recursion.OK, recursion.NOT_PD, recursion.NON_FINITE
 
 # The functions below are written so that numba can compile them as they are (no np.ix_,
 # no einsum, explicit loops for row selection): the numpy engine runs them in Python, the
-# compiled engine (:func:`compiled_loop`) compiles the very same functions.
+# compiled engine (:func:`compiled_loop`) compiles the very same functions. Those that call
+# the model (``_mh`` ... ``_mframe``, ``ANGLE``: its generated functions and the rad per unit of
+# its angles) are templates, bound to one model by :func:`bound`.
 
 
 def quat_multiply(p, q):
@@ -119,13 +123,14 @@ def attitude_matrix(q):
     return C
 
 
-def euler_from_matrix(C):
-    """Exact 3-2-1 angles (deg) of ``C = R1(phi) R2(theta) R3(psi)``."""
+def euler_from_matrix(C, unit=DEG):
+    """Exact 3-2-1 angles of ``C = R1(phi) R2(theta) R3(psi)``, in the angle ``unit``
+    (rad per unit: deg by default)."""
     s = min(1.0, max(-1.0, C[0, 2]))
     out = np.empty(3)
-    out[0] = math.atan2(C[1, 2], C[2, 2]) / DEG
-    out[1] = -math.asin(s) / DEG
-    out[2] = math.atan2(C[0, 1], C[0, 0]) / DEG
+    out[0] = math.atan2(C[1, 2], C[2, 2]) / unit
+    out[1] = -math.asin(s) / unit
+    out[2] = math.atan2(C[0, 1], C[0, 0]) / unit
     return out
 
 
@@ -133,7 +138,7 @@ def euler_transform(C):
     """``T = blockdiag(E, I)`` (6x6), ``E = d(phi, theta, psi)/da`` at ``C`` (generated)."""
     T = np.eye(6)
     E = np.zeros((3, 3))
-    gen.mekf_E(C, E)
+    _mE(C, E)                             # noqa: F821 -- bound by bound()
     T[:3, :3] = E
     return T
 
@@ -150,8 +155,9 @@ def _select(rows, y, hx, H_full, R):
     return res, H, Rr
 
 
-def kernel(q, b, P, y, u, dt, s, omega0, Qk, R, gate):
-    """One MEKF step on arrays (the equations of the module docstring).
+def kernel(q, b, P, y, u, dt, s, p, Qk, R, gate):
+    """One MEKF step on arrays (the equations of the module docstring), with the model's
+    constants ``p`` (a template: :func:`bound` binds it to a model).
 
     Returns ``(status, q_next, b_post, P_next, x_post, P_diag, y_res, rejected)``; status
     :data:`OK`, :data:`NOT_PD` (the innovation covariance has no Cholesky factor) or
@@ -164,9 +170,10 @@ def kernel(q, b, P, y, u, dt, s, omega0, Qk, R, gate):
     C = attitude_matrix(q)
     q_post, b_post, P_post = q.copy(), b.copy(), P.copy()
     if rows.size > 0:
-        sb = C @ s
-        hx = gen.mekf_h(sb, C, np.empty(m))
-        H_full = gen.mekf_H(sb, C, np.zeros((m, 6)))
+        hx = np.empty(m)
+        _mh(C, s, p, hx)                                      # noqa: F821 -- bound
+        H_full = np.zeros((m, 6))
+        _mH(C, s, p, H_full)                                  # noqa: F821
         res, H, Rr = _select(rows, y, hx, H_full, R)
         if gate < np.inf:
             S = H @ P @ H.T + Rr
@@ -184,7 +191,7 @@ def kernel(q, b, P, y, u, dt, s, omega0, Qk, R, gate):
             IKH = np.eye(6) - K @ H
             P_post = IKH @ P @ np.ascontiguousarray(IKH.T) + K @ Rr @ np.ascontiguousarray(K.T)
             P_post = 0.5 * (P_post + P_post.T)                 # Joseph form, symmetrised
-            q_post = quat_multiply(quat_from_rotation(DEG * dx[:3]), q)
+            q_post = quat_multiply(quat_from_rotation(ANGLE * dx[:3]), q)   # noqa: F821
             q_post = q_post / math.sqrt(q_post @ q_post)      # multiplicative reset
             b_post = b + dx[3:]
             for i in range(rows.size):
@@ -192,20 +199,22 @@ def kernel(q, b, P, y, u, dt, s, omega0, Qk, R, gate):
             C = attitude_matrix(q_post)
     T = euler_transform(C)
     x_post = np.empty(6)
-    x_post[:3] = euler_from_matrix(C)
+    x_post[:3] = euler_from_matrix(C, ANGLE)                 # noqa: F821
     x_post[3:] = b_post
     TP = T @ P_post
     P_diag = np.empty(6)
     for i in range(6):
         P_diag[i] = TP[i] @ T[i]
     # Prediction: exact quaternion kinematics for rates constant over dt.
-    w = DEG * (u - b_post / 3600.0)                          # rad/s, body w.r.t. inertial
-    orbit = np.zeros(3)
-    orbit[1] = omega0 * dt                                   # -w_oi dt, w_oi = -omega0 y_o
+    w = np.empty(3)
+    _mrate(u, b_post, p, w)                                  # noqa: F821 -- rad/s, w.r.t. inertial
+    frame = np.zeros(3)
+    _mframe(p, frame)                                        # noqa: F821 -- the reference's rate
     q_next = quat_multiply(quat_multiply(quat_from_rotation(w * dt), q_post),
-                           quat_from_rotation(orbit))
+                           quat_from_rotation(-frame * dt))
     q_next = q_next / math.sqrt(q_next @ q_next)
-    F = gen.mekf_F(u, b_post, dt, np.zeros((6, 6)))
+    F = np.zeros((6, 6))
+    _mF(u, b_post, dt, p, F)                                 # noqa: F821
     P_next = F @ P_post @ np.ascontiguousarray(F.T) + Qk
     P_next = 0.5 * (P_next + P_next.T)
     finite = np.all(np.isfinite(q_next)) and np.all(np.isfinite(P_next)) and \
@@ -214,9 +223,10 @@ def kernel(q, b, P, y, u, dt, s, omega0, Qk, R, gate):
             rejected)
 
 
-def quat_from_euler(angles):
-    """Quaternion of ``C = R1(phi) R2(theta) R3(psi)`` for 3-2-1 angles in deg."""
-    phi, theta, psi = (DEG * float(v) for v in angles)
+def quat_from_euler(angles, unit=DEG):
+    """Quaternion of ``C = R1(phi) R2(theta) R3(psi)`` for 3-2-1 angles in the ``unit``
+    (rad per unit: deg by default)."""
+    phi, theta, psi = (unit * float(v) for v in angles)
     q = quat_from_rotation(np.array([phi, 0.0, 0.0]))
     q = quat_multiply(q, quat_from_rotation(np.array([0.0, theta, 0.0])))
     return quat_multiply(q, quat_from_rotation(np.array([0.0, 0.0, psi])))
@@ -233,38 +243,79 @@ class MekfState:
     k: int = 0
 
     @classmethod
-    def initial(cls, x0, P0):
-        """From the Euler-angle initial estimate ``x0`` and its P0 (as the other filters)."""
+    def initial(cls, x0, P0, model=None):
+        """From the Euler-angle initial estimate ``x0`` and its P0 (as the other filters), in
+        the units of ``model`` (default CBERS-2's)."""
+        f = bound(model)
         x0 = recursion.finite_array(x0, "x0")
         if x0.shape != (6,):
-            raise ValueError(f"x0 must have 6 values (phi theta psi in deg, biases in deg/h), "
-                             f"got shape {x0.shape}")
+            raise ValueError(f"x0 must have 6 values (three angles, three biases), got shape "
+                             f"{x0.shape}")
         P0 = recursion.symmetric(P0, 6, "P0")
-        q = quat_from_euler(x0[:3])
-        Ti = np.linalg.inv(euler_transform(attitude_matrix(q)))
+        q = quat_from_euler(x0[:3], f.angle)
+        Ti = np.linalg.inv(f.euler_transform(attitude_matrix(q)))
         return cls(q=q, b=x0[3:].copy(), P=Ti @ P0 @ Ti.T)
 
     @classmethod
-    def from_state(cls, state):
+    def from_state(cls, state, model=None):
         """From an :class:`ehf.core.recursion.State` (what ``Options.initial_state`` makes)."""
-        return cls.initial(state.x, state.P)
+        return cls.initial(state.x, state.P, model)
 
-    def euler(self):
-        """The state in the others' coordinates: 3-2-1 angles (deg) and biases (deg/h)."""
-        return np.concatenate([euler_from_matrix(attitude_matrix(self.q)), self.b])
+    def euler(self, model=None):
+        """The state in the others' coordinates: 3-2-1 angles and biases (``model``'s units,
+        default CBERS-2's: deg and deg/h)."""
+        return np.concatenate([euler_from_matrix(attitude_matrix(self.q), bound(model).angle),
+                               self.b])
 
 
-def _check(parameters, state):
+class Bound:
+    """The MEKF's functions bound to one model (:func:`bound`): ``kernel``,
+    ``euler_transform``, the loop's template ``loop`` and the rad per unit of the angles."""
+
+    def __init__(self, model):
+        from ehf.core.loop import rebind
+        g, tag = model.generated, model.generated.DIGEST
+        self.model, self.angle = model, float(g.MEKF_ANGLE)
+        names = {"_mh": g.mekf_h, "_mH": g.mekf_H, "_mE": g.mekf_E, "_mF": g.mekf_F,
+                 "_mrate": g.mekf_rate, "_mframe": g.mekf_frame, "ANGLE": self.angle}
+        self.euler_transform = rebind(euler_transform, names, tag)
+        names["euler_transform"] = self.euler_transform
+        self.kernel = rebind(kernel, names, tag)
+        self.loop = rebind(_loop, {"kernel": self.kernel, "ANGLE": self.angle}, tag)
+        self.generated = tuple(names[k] for k in ("_mh", "_mH", "_mE", "_mF", "_mrate",
+                                                  "_mframe"))
+
+
+_BOUND = {}
+
+
+def bound(model=None):
+    """The MEKF's functions bound to ``model`` (default CBERS-2's default variant), once per
+    model; a ValueError where the model declares no attitude."""
+    if model is None:
+        from ehf.models import cbers2
+        model = cbers2.model()
+    if not getattr(model, "attitude", False):
+        raise ValueError(f"the MEKF runs models that declare an attitude "
+                         f"(ehf.models.attitude.Attitude); the model "
+                         f"{getattr(model, 'name', type(model).__name__)!r} declares none")
+    key = model.generated.DIGEST
+    if key not in _BOUND:
+        _BOUND[key] = Bound(model)
+    return _BOUND[key]
+
+
+def _check(parameters, state, m):
     if not isinstance(parameters, Parameters):
         raise ValueError(f"parameters must be an ehf.core.recursion.Parameters, got "
                          f"{type(parameters).__name__}")
     parameters.check_kalman("MEKF")
-    parameters.check_model(6, 4)
+    parameters.check_model(6, m)
     if not isinstance(state, MekfState):
         raise ValueError(f"state must be an MekfState, got {type(state).__name__}")
 
 
-def step(parameters, state, y, u, dt, s, omega0=OMEGA0, q_scale=1.0, Q_extra=0.0):
+def step(parameters, state, y, u, dt, s, model=None, q_scale=1.0, Q_extra=0.0):
     """One MEKF step: update the predicted ``state`` with ``y_k``, then predict step k+1.
 
     Parameters
@@ -272,16 +323,17 @@ def step(parameters, state, y, u, dt, s, omega0=OMEGA0, q_scale=1.0, Q_extra=0.0
     parameters : ehf.core.recursion.Parameters
         Q, R and the gate (an EKF's).
     state : MekfState
-    y : ndarray, (4,)
-        dss1, dss2, ires_roll, ires_pitch (deg), NaN where missing.
+    y : ndarray, (m,)
+        The measurements (CBERS-2: dss1, dss2, ires_roll, ires_pitch in deg), NaN where
+        missing.
     u : ndarray, (3,)
-        Gyro (deg/s), the mean rate over the interval.
+        Gyro, the mean rate over the interval (CBERS-2: deg/s).
     dt : float
         Interval to the next step, s.
-    s : ndarray, (3,)
-        Unit sun vector in the orbital frame.
-    omega0 : float
-        Orbital rate, rad/s.
+    s : ndarray
+        The model's signals (CBERS-2: the unit sun vector in the orbital frame).
+    model : optional
+        A model that declares an attitude (default CBERS-2's, :func:`bound`).
     q_scale, Q_extra : float, float or ndarray
         The step's process weight is ``q_scale Q + Q_extra``.
 
@@ -291,15 +343,16 @@ def step(parameters, state, y, u, dt, s, omega0=OMEGA0, q_scale=1.0, Q_extra=0.0
         ``(new_state, x_post, P_post_diag, y_res, rejected)`` with ``x_post`` and the
         diagonal of the covariance in the Euler coordinates (module docstring).
     """
+    f = bound(model)
     p, k = parameters, state.k
     y = np.asarray(y, dtype=float)
     if y.shape != (p.m,) or np.any(np.isinf(y)):
         raise ValueError(f"step {k}: y must be {p.m} finite values or NaN, got {y}")
     Qk = q_scale * p.Q + Q_extra
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        status, q, b, P, x_post, P_diag, y_res, rejected = kernel(
+        status, q, b, P, x_post, P_diag, y_res, rejected = f.kernel(
             state.q, state.b, state.P, y, np.asarray(u, dtype=float), float(dt),
-            np.asarray(s, dtype=float), float(omega0), np.ascontiguousarray(Qk, dtype=float),
+            np.asarray(s, dtype=float), f.model.p, np.ascontiguousarray(Qk, dtype=float),
             p.R, p.gate)
     _raise(status, k)
     return MekfState(q=q, b=b, P=P, k=k + 1), x_post, P_diag, y_res, rejected
@@ -311,22 +364,22 @@ def _raise(status, k):
         recursion.raise_failure(status, k, recursion.INNOVATION_MATRIX, np.nan, 0.0, np.nan)
 
 
-def _loop(inp, W, gate, omega0, q, b, P, memory, out, info):
+def _loop(inp, W, gate, p, q, b, P, memory, out, info):
     """The record loop: :func:`kernel` at every (sub-)step of the record ``inp``
-    (:data:`ehf.filters.fast.Inputs`) with the weights ``W`` (:data:`ehf.filters.fast.Weights`), writing
-    ``out`` (:data:`ehf.filters.fast.Outputs`); stops at a failure with ``info = (status, step)``.
-    ``q, b, P`` and the gate's memory ``memory`` are advanced in place
-    (:func:`ehf.core.recursion.recover_from_lockout`)."""
+    (:data:`ehf.filters.fast.Inputs`) with the weights ``W`` (:data:`ehf.filters.fast.Weights`)
+    and the model's constants ``p``, writing ``out`` (:data:`ehf.filters.fast.Outputs`);
+    stops at a failure with ``info = (status, step)``. ``q, b, P`` and the gate's memory
+    ``memory`` are advanced in place (:func:`ehf.core.recursion.recover_from_lockout`)."""
     nothing = np.full(inp.Y.shape[1], np.nan)
     for j in range(inp.Y.shape[0]):
         for i in range(inp.NSUB[j]):
             Qj = inp.QS[j] * W.Q + recursion.gap_weight(i, inp.GQ[j], W.Q_gap)
             y = inp.Y[j] if i == 0 else nothing
             if i == 0:
-                out.x_prior[j, :3] = euler_from_matrix(attitude_matrix(q))
+                out.x_prior[j, :3] = euler_from_matrix(attitude_matrix(q), ANGLE)  # noqa: F821
                 out.x_prior[j, 3:] = b
             status, q_n, b_n, P_n, x_post, P_diag, y_res, rejected = kernel(
-                q, b, P, y, inp.U[j], inp.DT[j], inp.S[j], omega0, Qj, W.R, gate)
+                q, b, P, y, inp.U[j], inp.DT[j], inp.S[j], p, Qj, W.R, gate)
             if status != OK:
                 info[0], info[1] = status, j
                 return
@@ -343,44 +396,56 @@ def _loop(inp, W, gate, omega0, q, b, P, memory, out, info):
     info[0], info[1] = OK, inp.Y.shape[0]
 
 
-_COMPILED = []
+_COMPILED = {}
+_LOCK = threading.Lock()
 
 
-def compiled_loop():
-    """:func:`_loop` compiled with numba (the same functions; built once per process).
+def compiled_loop(model=None):
+    """:func:`_loop` compiled with numba for ``model`` (default CBERS-2's; the same
+    functions, :func:`bound` to it; built once per process and model).
 
-    The compiled code is cached beside :mod:`ehf.filters.fast`'s, in a directory keyed by the
-    sources it is compiled from (this module, the generated model and :mod:`ehf.core.recursion`).
+    The compiled code is cached beside :mod:`ehf.filters.fast`'s, in a directory keyed by
+    the sources it is compiled from (this module, the model's generated module and
+    :mod:`ehf.core.recursion`).
     """
-    if _COMPILED:
-        return _COMPILED[0]
-    from numba.extending import register_jitable
+    f = bound(model)
+    key = f.model.generated.DIGEST
+    with _LOCK:                            # the ladder's threads may ask at once
+        if key not in _COMPILED:
+            _COMPILED[key] = _compile(f)
+    return _COMPILED[key]
 
+
+def _compile(f):
+    from ehf.core import kernel as twins
     from ehf.filters import fast                     # the compiled overloads of ehf.core.recursion
 
-    for fn in (gen.mekf_h, gen.mekf_H, gen.mekf_E, gen.mekf_F, quat_multiply,
-               quat_from_rotation, attitude_matrix, euler_from_matrix, euler_transform,
-               _select, kernel):
-        register_jitable(nogil=True)(fn)
-    loop = fast.cached_njit(_loop, "mekf", (gen, recursion, sys.modules[__name__]))
-    _COMPILED.append(loop)
-    return loop
+    for fn in f.generated:
+        twins.jitable(fn)                # fills its buffer, returns nothing
+    for fn in (quat_multiply, quat_from_rotation, attitude_matrix, euler_from_matrix, _select,
+               f.euler_transform, f.kernel):
+        twins.jitable(fn, nogil=True)
+    return fast.cached_njit(f.loop, "mekf", (f.model.generated, recursion,
+                                             sys.modules[__name__]))
 
 
-def run(parameters, state, ys, us, dts, ss, omega0=OMEGA0, q_scale=None, substeps=None,
+def run(model, parameters, state, ys, us, dts, ss, q_scale=None, substeps=None,
         gap_q=None, Q_gap=None, progress=None, *, engine="numpy"):
     """Run the MEKF over a record; the contract of :func:`ehf.filters.run`.
 
     Parameters
     ----------
+    model : object
+        A model that declares an attitude (:class:`ehf.models.attitude.Attitude`; CBERS-2,
+        smallsat), or None for CBERS-2's default variant.
     parameters : ehf.core.recursion.Parameters
         ``Parameters(Q=Q, R=R, gate=gate)`` (an EKF's; ``hinf=True`` is refused).
     state : MekfState or ehf.core.recursion.State
         The initial state; an Euler-angle ``State`` is converted (:meth:`MekfState.from_state`).
-    ys : array_like, (N, 4)
+    ys : array_like, (N, m)
         Measurements, NaN where missing.
-    us, ss : array_like, (N, 3)
-        Gyro (deg/s) and sun vector (orbital frame) of each step.
+    us, ss : array_like, (N, 3) and (N, signals)
+        Gyro and signals (CBERS-2: deg/s and the sun vector in the orbital frame) of each step.
     dts : array_like, (N,)
         Interval of each (sub-)step, s.
     q_scale, substeps, gap_q, Q_gap : array_like, optional
@@ -402,20 +467,22 @@ def run(parameters, state, ys, us, dts, ss, omega0=OMEGA0, q_scale=None, substep
     FilterError
         The filter diverged; ``exc.partial`` holds the steps before the failing one.
     """
+    f = bound(model)
+    model, m = f.model, f.model.m
     if isinstance(state, recursion.State):
-        state = MekfState.from_state(state)
-    _check(parameters, state)
+        state = MekfState.from_state(state, model)
+    _check(parameters, state, m)
     ys, _, _, q_scale, substeps, gap_q, Q_gap = recursion.record_inputs(
         parameters, ys, None, None, q_scale, substeps, gap_q, Q_gap)
     N = ys.shape[0]
     us = recursion.finite_array(us, "us").reshape(N, 3)
-    ss = recursion.finite_array(ss, "ss").reshape(N, 3)
+    ss = recursion.finite_array(ss, "ss").reshape(N, len(model.signals))
     dts = recursion.finite_array(dts, "dts").reshape(N)
-    out = RunResult.kalman(N, 6, 4)
+    out = RunResult.kalman(N, 6, m)
     if engine == "numba":
-        compiled = compiled_loop()
+        compiled = compiled_loop(model)
         q, b, P = state.q.copy(), state.b.copy(), np.array(state.P)
-        memory = recursion.gate_memory(4)
+        memory = recursion.gate_memory(m)
         info = np.zeros(2, dtype=np.int64)
         from ehf.filters import fast
         W = fast.weights(parameters, Q_gap)
@@ -423,7 +490,7 @@ def run(parameters, state, ys, us, dts, ss, omega0=OMEGA0, q_scale=None, substep
 
         for sl in record_loop.chunks(N, progress, substeps):
             compiled(fast.Inputs(Y[sl], U[sl], S[sl], DT[sl], q_scale[sl], substeps[sl],
-                                 gap_q[sl]), W, float(parameters.gate), float(omega0), q, b, P,
+                                 gap_q[sl]), W, float(parameters.gate), model.p, q, b, P,
                      memory, fast.Outputs(*(getattr(out, f)[sl] for f in fast.Outputs._fields)), info)
             if info[0] != OK:
                 k = state.k + sl.start + int(info[1])
@@ -432,20 +499,20 @@ def run(parameters, state, ys, us, dts, ss, omega0=OMEGA0, q_scale=None, substep
         return out, MekfState(q=q, b=b, P=P, k=state.k + N)
     elif engine != "numpy":
         raise ValueError(f"engine must be 'numpy' or 'numba', got {engine!r}")
-    nothing = np.full(4, np.nan)
+    nothing = np.full(m, np.nan)
     now = [state]
-    memory = recursion.gate_memory(4)
+    memory = recursion.gate_memory(m)
 
     def first(k):
-        out.x_prior[k] = now[0].euler()
+        out.x_prior[k] = now[0].euler(model)
         now[0], out.x[k], out.P_diag[k], out.innovation[k], out.rejected[k] = step(
-            parameters, now[0], ys[k], us[k], dts[k], ss[k], omega0, q_scale[k],
+            parameters, now[0], ys[k], us[k], dts[k], ss[k], model, q_scale[k],
             recursion.gap_weight(0, gap_q[k], Q_gap))
         out.widened[k] = recursion.recover_from_lockout(now[0].P, memory, ys[k],
                                                         out.rejected[k])
 
     def rest(k, i):
-        now[0] = step(parameters, now[0], nothing, us[k], dts[k], ss[k], omega0, q_scale[k],
+        now[0] = step(parameters, now[0], nothing, us[k], dts[k], ss[k], model, q_scale[k],
                       recursion.gap_weight(i, gap_q[k], Q_gap))[0]
 
     record_loop.drive(N, substeps, out, first, rest, progress)

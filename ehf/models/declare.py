@@ -205,6 +205,7 @@ class Declaration:
     R: np.ndarray | None = None
     doc: str = ""
     initial: object = None            # initial(record) -> x0, or None
+    attitude: object = None           # ehf.models.attitude.Attitude, or None
 
     @property
     def X(self):
@@ -223,6 +224,12 @@ class Declaration:
         for group in (self.states, self.inputs, self.signals, self.constants):
             parts += [sp.srepr(v.symbol) for v in group]
         parts += [sp.srepr(e) for e in self.f] + [sp.srepr(m.expr) for m in self.measurements]
+        if self.attitude is not None:
+            from ehf.models import attitude
+            a = self.attitude
+            parts += [Path(attitude.__file__).read_text()]
+            parts += [sp.srepr(sp.sympify(e)) for e in (*a.angles, *a.biases, *a.rates,
+                                                          *a.frame_rate, *(a.measurements or ()))]
         return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
 
 
@@ -308,6 +315,65 @@ def _check(d):
         if not (e.free_symbols & states):
             _fail(name, f"the measurement {m.name!r} depends on no state: it carries no "
                         "information about the state")
+    if d.attitude is not None:
+        _check_attitude(d)
+
+
+def _units(d, group, symbols, allowed, what):
+    """The one unit of ``symbols`` (declared in ``group``), which must be one of ``allowed``."""
+    unit = {str(v.symbol): v.unit for v in group}
+    found = {unit.get(str(s)) for s in symbols}
+    if len(found) != 1 or next(iter(found)) not in allowed:
+        _fail(d.name, f"the attitude's {what} must share one unit of {', '.join(allowed)}; "
+                      f"got {sorted(map(str, found))}")
+    return found.pop()
+
+
+def _check_attitude(d):
+    """The checks of an :class:`ehf.models.attitude.Attitude` declaration."""
+    from ehf.models import attitude as att_module
+    name, att = d.name, d.attitude
+    try:
+        angles, biases, rates = (tuple(att.angles), tuple(att.biases), tuple(att.rates))
+    except (AttributeError, TypeError):
+        _fail(name, f"attitude must be an ehf.models.attitude.Attitude, got {att!r}")
+    if len(angles) != 3 or len(biases) != 3 or len(rates) != 3:
+        _fail(name, "the attitude needs three angles, three biases and three gyro rates")
+    if [str(s) for s in angles + biases] != [str(s.symbol) for s in d.states]:
+        _fail(name, "with an attitude the state must be its three angles then its three "
+                    f"biases, in that order; the state is {[str(s.symbol) for s in d.states]}")
+    if {str(s) for s in rates} - {str(v.symbol) for v in d.inputs}:
+        _fail(name, "the attitude's gyro rates must be declared inputs")
+    _units(d, d.states, angles, tuple(att_module.ANGLE_UNITS), "angles")
+    _units(d, d.states, biases, tuple(att_module.RATE_UNITS), "biases")
+    _units(d, d.inputs, rates, tuple(att_module.RATE_UNITS), "gyro rates")
+    constants = {c.symbol for c in d.constants}
+    if len(tuple(att.frame_rate)) != 3:
+        _fail(name, "the attitude's frame_rate must have three components (rad/s)")
+    for e in att.frame_rate:
+        extra = sp.sympify(e).free_symbols - constants
+        if extra:
+            _fail(name, f"the attitude's frame_rate uses {sorted(map(str, extra))}, which are "
+                        "not constants")
+    taken = set(att_module.NAMES) | {"C", "eps"}
+    for group in (d.states, d.inputs, d.signals, d.constants):
+        for v in group:
+            if str(v.symbol) in taken:
+                _fail(name, f"the name {str(v.symbol)!r} is one the MEKF's generated code uses "
+                            "itself; rename the symbol")
+    if att.measurements is not None:
+        if len(tuple(att.measurements)) != len(d.measurements):
+            _fail(name, f"the attitude gives {len(tuple(att.measurements))} measurements "
+                        f"for {len(d.measurements)} declared")
+        known = set(att_module.C) | {v.symbol for v in d.signals} | constants
+        for m, e in zip(d.measurements, att.measurements):
+            e = sp.sympify(e)
+            _smooth(name, f"the attitude measurement {m.name!r}", e)
+            extra = e.free_symbols - known
+            if extra:
+                _fail(name, f"the attitude measurement {m.name!r} uses "
+                            f"{sorted(map(str, extra))}: it may use the attitude matrix "
+                            "ehf.models.attitude.C, the signals and the constants only")
 
 
 # ------------------------------------------------------------------------ the generated code
@@ -347,7 +413,23 @@ def generate_source(d):
         parts += ["", "", codegen.function_source(key, ["x", "s", "p"], unpack_h,
                                                   codegen.entries(ex[key]), f"The {what}.",
                                                   returns=False)]
+    parts += ["", "", "#: Whether the model declares an attitude, so that the MEKF runs it.",
+              f"ATTITUDE = {d.attitude is not None}"]
+    if d.attitude is not None:
+        parts += _attitude_sources(d)
     return "\n".join(parts) + "\n"
+
+
+def _attitude_sources(d):
+    """The MEKF's functions of a declaration with an attitude (:mod:`ehf.models.attitude`)."""
+    from ehf.models import attitude
+    a = d.attitude
+    unit = {str(v.symbol): v.unit for v in (*d.states, *d.inputs)}
+    ex = attitude.expressions(a, unit[str(a.angles[0])], unit[str(a.biases[0])],
+                              unit[str(a.rates[0])], d.h)
+    names = lambda group: [str(v.symbol) for v in group]   # noqa: E731
+    return attitude.sources(ex, [str(b) for b in a.biases], names(d.inputs), names(d.signals),
+                            names(d.constants), unit[str(a.angles[0])])
 
 
 def _module_dir():
@@ -430,6 +512,12 @@ class Model:
     @property
     def linear(self):
         return bool(self.generated.LINEAR)
+
+    @property
+    def attitude(self):
+        """True where the model declares an attitude (:class:`ehf.models.attitude.Attitude`):
+        the MEKF runs it."""
+        return bool(getattr(self.generated, "ATTITUDE", False))
 
     @property
     def p(self):
@@ -555,7 +643,7 @@ class Model:
 
 
 def model(name, states, measurements, rate=None, step=None, inputs=(), signals=(),
-          constants=(), P0=None, Q=None, R=None, doc="", initial=None):
+          constants=(), P0=None, Q=None, R=None, doc="", initial=None, attitude=None):
     """Declare a model and make it ready to run: checked (:func:`declaration`), derived,
     generated, imported (:func:`from_declaration`).
 
@@ -566,7 +654,7 @@ def model(name, states, measurements, rate=None, step=None, inputs=(), signals=(
     Model
     """
     return from_declaration(declaration(name, states, measurements, rate, step, inputs,
-                                        signals, constants, P0, Q, R, doc, initial))
+                                        signals, constants, P0, Q, R, doc, initial, attitude))
 
 
 def from_declaration(d):
@@ -577,7 +665,7 @@ def from_declaration(d):
 
 
 def declaration(name, states, measurements, rate=None, step=None, inputs=(), signals=(),
-                constants=(), P0=None, Q=None, R=None, doc="", initial=None):
+                constants=(), P0=None, Q=None, R=None, doc="", initial=None, attitude=None):
     """Declare a model: every check that needs no derivative, nothing generated.
 
     Parameters
@@ -600,6 +688,9 @@ def declaration(name, states, measurements, rate=None, step=None, inputs=(), sig
         ``initial(record) -> x0``: the initial estimate from a record (a validated frame of
         the model's schema), e.g. an attitude from its first pair of vector measurements;
         default the states' ``x0``.
+    attitude : ehf.models.attitude.Attitude, optional
+        That the state is a 3-2-1 attitude and gyro biases, so that the MEKF runs the model
+        (:mod:`ehf.models.attitude` says what it declares).
 
     Returns
     -------
@@ -624,7 +715,7 @@ def declaration(name, states, measurements, rate=None, step=None, inputs=(), sig
         dyn = X + dt * dyn
     d = Declaration(name=name, states=states, measurements=measurements, f=dyn,
                     inputs=tuple(inputs), signals=tuple(signals), constants=tuple(constants),
-                    doc=doc, initial=initial)
+                    doc=doc, initial=initial, attitude=attitude)
     _check(d)
     n, m = len(states), len(measurements)
     # Q may be singular (a state without process noise); P0 and R may not

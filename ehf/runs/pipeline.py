@@ -143,14 +143,10 @@ def runner(a, filter="soehf", options=Options(), engine=ENGINE):
     plan = (a.q_scale, a.substeps, a.gap_q, model.gap_rate_weight())
     family = registry.get(filter).family
     engine = resolve_engine(engine)
-    cbers = model.name == "cbers2"
-    if family == "multiplicative" and not cbers:
-        raise ValueError(f"the MEKF runs the CBERS-2 model only (its quaternion model is "
-                         f"generated for it); the model {model.name!r} declares no attitude "
-                         "quaternion")
     if family == "multiplicative":
         from ehf.filters import mekf
-        return partial(mekf.run, parameters, state, a.y, a.u, a.dt, a.s, model.omega0, *plan,
+        mekf.bound(model)                    # a model without an attitude: its ValueError
+        return partial(mekf.run, model, parameters, state, a.y, a.u, a.dt, a.s, *plan,
                        engine=engine)
     if engine == "numba" and family == "extended":
         from ehf.filters import fast

@@ -144,6 +144,12 @@ class Cbers2Model:
         return _generated(self.kinematics, self.dss)
 
     @property
+    def attitude(self):
+        """True: CBERS-2 declares its attitude (:func:`ehf.models.cbers2.derivation.mekf_attitude`),
+        so the MEKF runs it."""
+        return bool(self.generated.ATTITUDE)
+
+    @property
     def source(self):
         """The generated module's file."""
         return Path(self.generated.__file__)

@@ -7,7 +7,7 @@ kind may call it); ``p`` holds the constants in declared order."""
 import math
 
 NAME = 'cbers2'
-DIGEST = 'acfe7a524a7ecb69'
+DIGEST = '6d31a1e0208a719b'
 LINEAR = False
 
 
@@ -230,3 +230,114 @@ def h_hessians(x, s, p, out):
     out[1, 2, 0] = c55
     out[1, 2, 1] = c58
     out[1, 2, 2] = (1/90)*c47*(-c59 + (1/180)*c7 + s0x)/(c45**2*(c15 + (1/180)*c2 + c59)**3)
+
+
+#: Whether the model declares an attitude, so that the MEKF runs it.
+ATTITUDE = True
+MEKF_ANGLE = (1/180)*math.pi
+
+
+def mekf_h(C, s, p, out):
+    """The MEKF's measurement h, written with the attitude matrix C."""
+    c_11, c_12, c_13, c_21, c_22, c_23, c_31, c_32, c_33 = C[0, 0], C[0, 1], C[0, 2], C[1, 0], C[1, 1], C[1, 2], C[2, 0], C[2, 1], C[2, 2]
+    s0x, s0y, s0z = s[0], s[1], s[2]
+    omega0 = p[0]
+    c0 = c_31*s0x + c_32*s0y + c_33*s0z
+    c1 = c_11*s0x + c_12*s0y + c_13*s0z
+    c2 = 1/math.pi
+    c3 = 180*c2
+    out[0] = -c3*math.atan(2*(c_21*s0x + c_22*s0y + c_23*s0z)/(-math.sqrt(3)*c0 + c1))
+    out[1] = 180*c2*math.atan(c1/c0) + 24
+    out[2] = c3*math.atan2(c_23, c_33)
+    out[3] = -c3*math.asin(c_13)
+
+
+def mekf_H(C, s, p, out):
+    """Jacobian of h in the error state (a, db) at zero error."""
+    c_11, c_12, c_13, c_21, c_22, c_23, c_31, c_32, c_33 = C[0, 0], C[0, 1], C[0, 2], C[1, 0], C[1, 1], C[1, 2], C[2, 0], C[2, 1], C[2, 2]
+    s0x, s0y, s0z = s[0], s[1], s[2]
+    omega0 = p[0]
+    c0 = math.sqrt(3)
+    c1 = c_21*s0x + c_22*s0y + c_23*s0z
+    c2 = c1**2
+    c3 = c_31*s0x + c_32*s0y + c_33*s0z
+    c4 = c_11*s0x + c_12*s0y + c_13*s0z
+    c5 = -c0*c3 + c4
+    c6 = 1/c5
+    c7 = c5**(-2)
+    c8 = 2/(4*c2*c7 + 1)
+    c9 = c6*c8
+    c10 = c3**(-2)
+    c11 = c1/(c10*c4**2 + 1)
+    c12 = c_13/(c_23**2 + c_33**2)
+    c13 = 1/math.sqrt(1 - c_13**2)
+    out[0, 0] = c9*(c0*c2*c6 - c3)
+    out[0, 1] = -c1*c7*c8*(c0*c4 + c3)
+    out[0, 2] = c9*(c2*c6 + c4)
+    out[1, 0] = c10*c11*c4
+    out[1, 1] = -1
+    out[1, 2] = c11/c3
+    out[2, 0] = 1
+    out[2, 1] = -c12*c_23
+    out[2, 2] = -c12*c_33
+    out[3, 1] = c13*c_33
+    out[3, 2] = -c13*c_23
+
+
+def mekf_E(C, out):
+    """Jacobian of the 3-2-1 Euler angles in the attitude error."""
+    c_11, c_12, c_13, c_21, c_22, c_23, c_31, c_32, c_33 = C[0, 0], C[0, 1], C[0, 2], C[1, 0], C[1, 1], C[1, 2], C[2, 0], C[2, 1], C[2, 2]
+    c0 = c_13/(c_23**2 + c_33**2)
+    c1 = 1/math.sqrt(1 - c_13**2)
+    c2 = 1/(c_11**2 + c_12**2)
+    out[0, 0] = 1
+    out[0, 1] = -c0*c_23
+    out[0, 2] = -c0*c_33
+    out[1, 1] = c1*c_33
+    out[1, 2] = -c1*c_23
+    out[2, 1] = -c2*(c_11*c_32 - c_12*c_31)
+    out[2, 2] = c2*(c_11*c_22 - c_12*c_21)
+
+
+def mekf_rate(u, eps, p, out):
+    """The body rate w.r.t. inertial space from the gyro and the biases, rad/s."""
+    gx, gy, gz = u[0], u[1], u[2]
+    eps_x, eps_y, eps_z = eps[0], eps[1], eps[2]
+    omega0 = p[0]
+    c0 = (1/648000)*math.pi
+    out[0] = c0*(-eps_x + 3600*gx)
+    out[1] = c0*(-eps_y + 3600*gy)
+    out[2] = c0*(-eps_z + 3600*gz)
+
+
+def mekf_F(u, eps, dt, p, out):
+    """Error-state transition I + dt A over one sample."""
+    gx, gy, gz = u[0], u[1], u[2]
+    eps_x, eps_y, eps_z = eps[0], eps[1], eps[2]
+    omega0 = p[0]
+    c0 = (1/648000)*math.pi*dt
+    c1 = c0*(eps_z - 3600*gz)
+    c2 = c0*(eps_y - 3600*gy)
+    c3 = -1/3600*dt
+    c4 = c0*(eps_x - 3600*gx)
+    out[0, 0] = 1
+    out[0, 1] = -c1
+    out[0, 2] = c2
+    out[0, 3] = c3
+    out[1, 0] = c1
+    out[1, 1] = 1
+    out[1, 2] = -c4
+    out[1, 4] = c3
+    out[2, 0] = -c2
+    out[2, 1] = c4
+    out[2, 2] = 1
+    out[2, 5] = c3
+    out[3, 3] = 1
+    out[4, 4] = 1
+    out[5, 5] = 1
+
+
+def mekf_frame(p, out):
+    """The reference frame's rate w.r.t. inertial space in its own axes, rad/s."""
+    omega0 = p[0]
+    out[1] = -omega0

@@ -45,7 +45,8 @@ from __future__ import annotations
 
 import sympy as sp
 
-from ehf.models import codegen
+from ehf.models import attitude, codegen
+from ehf.models.attitude import R1, R2, R3  # noqa: F401 -- the rotations of the 3-2-1 matrix
 
 #: State, input and sun-vector symbols, in the units of the module docstring.
 phi, theta, psi, eps_x, eps_y, eps_z = sp.symbols("phi theta psi eps_x eps_y eps_z", real=True)
@@ -66,21 +67,6 @@ from ehf.models.cbers2 import DSS1_AXIS_ANGLES, DSS2_CANT, DSS_FORMS, KINEMATICS
 def _check(value, allowed, name):
     if value not in allowed:
         raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
-
-
-def R1(a):
-    """Rotation of the frame by ``a`` about its x axis (passive, attitude convention)."""
-    return sp.Matrix([[1, 0, 0], [0, sp.cos(a), sp.sin(a)], [0, -sp.sin(a), sp.cos(a)]])
-
-
-def R2(a):
-    """Rotation of the frame by ``a`` about its y axis."""
-    return sp.Matrix([[sp.cos(a), 0, -sp.sin(a)], [0, 1, 0], [sp.sin(a), 0, sp.cos(a)]])
-
-
-def R3(a):
-    """Rotation of the frame by ``a`` about its z axis."""
-    return sp.Matrix([[sp.cos(a), sp.sin(a), 0], [-sp.sin(a), sp.cos(a), 0], [0, 0, 1]])
 
 
 def attitude_matrix(ph=phi, th=theta, ps=psi):
@@ -223,7 +209,7 @@ def declaration(kinematics="derived", dss="corrected"):
     return declare.declaration(
         "cbers2", states, measurements, step=list(discrete_map(kinematics).subs(COLUMNS)),
         inputs=inputs, signals=signals,
-        constants=[declare.Constant(omega0, OMEGA0, "rad/s")],
+        constants=[declare.Constant(omega0, OMEGA0, "rad/s")], attitude=mekf_attitude(),
         doc=f"CBERS-2 (Silva, Kuga & Zanardi), Eq. 16 {kinematics}, Eq. 17 {dss} DSS form")
 
 
@@ -242,148 +228,31 @@ def generated_path(kinematics="derived", dss="corrected"):
 # --------------------------------------------------------------------------- the MEKF model
 #
 # The multiplicative EKF (Lefferts, Markley & Shuster 1982; Markley & Crassidis 2014, ch. 6)
-# keeps the attitude as a quaternion and estimates a three-component attitude error ``a``
-# (deg) with the gyro-bias error ``db`` (deg/h). The true attitude matrix (orbital -> body) is
-# ``C = R(a) C_hat`` with ``R(a) = exp(-[a x])`` (the rotation vector ``a``, to first order
-# ``I - [a x]``, which is all a Jacobian at ``a = 0`` sees; 2x the Gibbs vector has the same
-# first order). Nothing below expands in the attitude itself: the measurement model is the
-# exact Eq. 17 geometry written with the attitude matrix, and the Jacobians are taken in the
-# error only.
-
-#: Attitude-error and bias-error symbols of the MEKF (deg, deg/h), its error state.
-a_1, a_2, a_3, db_x, db_y, db_z = sp.symbols("a_1 a_2 a_3 db_x db_y db_z", real=True)
-A_ERR = sp.Matrix([a_1, a_2, a_3])
-DB_ERR = sp.Matrix([db_x, db_y, db_z])
-#: The estimated attitude matrix C_hat (orbital -> body), entry by entry, and the estimated
-#: sun vector in the body frame ``C_hat s``.
-C_HAT = sp.Matrix(3, 3, sp.symbols("c_11 c_12 c_13 c_21 c_22 c_23 c_31 c_32 c_33", real=True))
-SB_HAT = sp.Matrix(sp.symbols("b_x b_y b_z", real=True))
-#: Estimated biases (deg/h) and the orbital rate in the estimated body frame (rad/s).
-EPS_HAT = sp.Matrix([eps_x, eps_y, eps_z])
-W_ORB = sp.Matrix(sp.symbols("o_x o_y o_z", real=True))
-
-
-def skew(v):
-    """``[v x]``: the matrix of the cross product ``v x (.)``."""
-    return sp.Matrix([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-
-
-def error_rotation(a=A_ERR):
-    """``R(a) = I - [a x]`` (a in deg): the attitude-error rotation to first order."""
-    return sp.eye(3) - skew(DEG * a)
-
-
-def euler_321(C):
-    """Exact 3-2-1 angles (deg) of an attitude matrix ``C = R1(phi) R2(theta) R3(psi)``."""
-    return sp.Matrix([sp.atan2(C[1, 2], C[2, 2]), -sp.asin(C[0, 2]),
-                      sp.atan2(C[0, 1], C[0, 0])]) / DEG
+# keeps the attitude as a quaternion (ehf.filters.mekf); CBERS-2 declares its attitude
+# (ehf.models.attitude.Attitude) with Eq. 17 written exactly with the attitude matrix, so that
+# nothing but the MEKF's error is small.
 
 
 def mekf_measurement():
-    """Eq. 17 with the attitude matrix: ``h`` of the true attitude ``R(a) C_hat`` (deg).
-
-    DSS1 and DSS2 read the exact body-frame sun vector ``R(a) C_hat s``; the IRES read the
-    exact 3-2-1 roll and pitch of ``R(a) C_hat``. Nothing is small but ``a``.
-    """
-    sb = error_rotation() * SB_HAT
-    C = error_rotation() * C_HAT
+    """Eq. 17 with the attitude matrix ``C`` (:data:`ehf.models.attitude.C`, orbital ->
+    body), exact: DSS1 and DSS2 read the body-frame sun vector ``C s``, the IRES the exact
+    3-2-1 roll and pitch of ``C`` (deg); in the record's column names."""
+    C = attitude.C
+    sb = C * S0.subs(COLUMNS)
     c60, c150 = (sp.cos(x * DEG) for x in DSS1_AXIS_ANGLES)
     y1 = sp.atan(-sb[1] / (sb[0] * c60 + sb[2] * c150)) / DEG
     y2 = DSS2_CANT + sp.atan(sb[0] / sb[2]) / DEG
-    angles = euler_321(C)
+    angles = attitude.euler_321(C)
     return sp.Matrix([y1, y2, angles[0], angles[1]])
 
 
-def _at_zero_error(expr):
-    return expr.subs({a_1: 0, a_2: 0, a_3: 0, db_x: 0, db_y: 0, db_z: 0})
-
-
-def mekf_H():
-    """``dh/d(a, db)`` at zero error (4x6; the biases do not enter h)."""
-    err = sp.Matrix.vstack(A_ERR, DB_ERR)
-    return _at_zero_error(mekf_measurement().jacobian(err))
-
-
-def mekf_euler_jacobian():
-    """``d(phi, theta, psi)/da`` at zero error (3x3): maps the attitude error to Euler angles.
-
-    It maps the MEKF's attitude-error covariance to the Euler-angle covariance the other
-    filters report, to first order: ``P_euler = E P_a E^T``.
-    """
-    return _at_zero_error(euler_321(error_rotation() * C_HAT).jacobian(A_ERR))
-
-
-def mekf_error_dynamics():
-    """Continuous error dynamics ``d(a, db)/dt = A (a, db)`` in deg and deg/h (6x6).
-
-    From ``C = R(a) C_hat``, the true kinematics ``dC/dt = -[w_bo x] C`` and the filter's
-    ``dC_hat/dt = -[w_hat_bo x] C_hat``: ``dR/dt = -[w_bo x] R + R [w_hat_bo x]``, with the
-    body rate relative to the orbital frame ``w_bo = g - eps - db - C w_oi``, its estimate
-    ``w_hat_bo = g - eps - C_hat w_oi`` and ``o = C_hat w_oi`` (the orbital rate in the
-    estimated body frame). With ``R = I - [a x]``, ``da/dt = vee(-dR/dt)``, linearised at
-    zero error. The result, ``[[-[w_hat x], -I/3600], [0, 0]]`` with ``w_hat = g - eps`` the
-    body rate w.r.t. inertial space, does not depend on the orbital rate: the error lives
-    in the body frame (``tests/test_mekf.py`` checks the result).
-    """
-    Rm = error_rotation()
-    w_hat = DEG * U - DEG * EPS_HAT / HOUR                   # rad/s, body w.r.t. inertial
-    w_true = w_hat - DEG * DB_ERR / HOUR - Rm * W_ORB        # body w.r.t. orbital, true
-    w_est = w_hat - W_ORB                                    # body w.r.t. orbital, estimated
-    dR = -skew(w_true) * Rm + Rm * skew(w_est)
-    skew_part = (dR - dR.T) / 2
-    a_dot = -sp.Matrix([skew_part[2, 1], skew_part[0, 2], skew_part[1, 0]]) / DEG   # deg/s
-    err = sp.Matrix.vstack(A_ERR, DB_ERR)
-    top = _at_zero_error(sp.expand(a_dot).jacobian(err))
-    return sp.Matrix.vstack(top.applyfunc(sp.simplify), sp.zeros(3, 6))
-
-
-def mekf_expressions():
-    """The MEKF model: ``h`` (4x1, at zero error), ``H`` (4x6), ``E`` (3x3), ``F`` (6x6).
-
-    ``F = I + dt A`` is the error-state transition over one sample, one explicit Euler step
-    of :func:`mekf_error_dynamics` like the discrete map of Eq. 16.
-    """
-    A = mekf_error_dynamics()
-    return {"h": _at_zero_error(mekf_measurement()), "H": mekf_H(),
-            "E": mekf_euler_jacobian(), "A": A, "F": sp.eye(6) + dt * A}
-
-
-def generate_mekf_source():
-    """Text of ``ehf/models/cbers2/_generated_mekf.py``: the MEKF's h, H, Euler Jacobian and F."""
-    ex = mekf_expressions()
-    unpack_c = [", ".join(str(c) for c in C_HAT) + " = " + ", ".join(
-        f"C[{i}, {j}]" for i in range(3) for j in range(3))]
-    unpack_b = ["b_x, b_y, b_z = sb[0], sb[1], sb[2]"]
-    unpack_u = ["g_x, g_y, g_z = u[0], u[1], u[2]", "eps_x, eps_y, eps_z = eps[0], eps[1], eps[2]"]
-    parts = [
-        '"""Generated by ``python -m ehf.models.cbers2.derivation`` from ``ehf/models/cbers2/derivation.py``. Do not edit.',
-        "",
-        "The MEKF's model (``ehf.filters.mekf``): each function writes the non-zero entries of its",
-        "result into ``out``, which the caller allocates and zeroes. ``C`` is the estimated",
-        "attitude matrix (orbital -> body), ``sb = C s`` the estimated body-frame sun vector,",
-        '``u`` the gyro (deg/s), ``eps`` the estimated biases (deg/h), ``dt`` in s."""',
-        "",
-        "import math",
-        "", "",
-        codegen.function_source("mekf_h", ["sb", "C"], unpack_b + unpack_c, codegen.entries(ex["h"]),
-                         "Eq. 17 with the attitude matrix: measurement h (deg)."),
-        "", "",
-        codegen.function_source("mekf_H", ["sb", "C"], unpack_b + unpack_c, codegen.entries(ex["H"]),
-                         "Jacobian of h in the error state (a, db) at zero error."),
-        "", "",
-        codegen.function_source("mekf_E", ["C"], unpack_c, codegen.entries(ex["E"]),
-                         "Jacobian of the 3-2-1 Euler angles in the attitude error."),
-        "", "",
-        codegen.function_source("mekf_F", ["u", "eps", "dt"], unpack_u, codegen.entries(ex["F"]),
-                         "Error-state transition I + dt A over one sample."),
-    ]
-    return "\n".join(parts) + "\n"
-
-
-def generated_mekf_path():
-    """Path of the generated MEKF module inside the installed package."""
-    from pathlib import Path
-    return Path(__file__).with_name("_generated_mekf.py")
+def mekf_attitude():
+    """CBERS-2's attitude declaration: the angles and biases of the state, the gyro, the
+    orbital frame turning at ``-omega0`` about its y axis, Eq. 17 exact in ``C``."""
+    gyro = [COLUMNS[g] for g in (g_x, g_y, g_z)]
+    return attitude.Attitude(angles=(phi, theta, psi), biases=(eps_x, eps_y, eps_z),
+                             rates=tuple(gyro), frame_rate=(0, -omega0, 0),
+                             measurements=tuple(mekf_measurement()))
 
 
 def main():
@@ -392,9 +261,6 @@ def main():
             path = generated_path(kin, form)
             path.write_text(generate_source(kin, form))
             print(f"wrote {path}")
-    path = generated_mekf_path()
-    path.write_text(generate_mekf_source())
-    print(f"wrote {path}")
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import sympy as sp
 
-from ehf.models import declare
+from ehf.models import attitude, declare
 from ehf.models.smallsat import (FIELD_REF, GYRO, MAGNETOMETER, NOISE, STATE, STATE_UNITS,
                                  SUN_REF, SUN_SENSOR)
 
@@ -38,8 +38,7 @@ LABELS = (r"$\phi$", r"$\theta$", r"$\psi$", r"$b_x$", r"$b_y$", r"$b_z$")
 
 def attitude_matrix():
     """``C = R1(phi) R2(theta) R3(psi)``, inertial -> body, angles in deg."""
-    from ehf.models.cbers2.derivation import R1, R2, R3
-    return R1(DEG * phi) * R2(DEG * theta) * R3(DEG * psi)
+    return attitude.matrix_321(DEG * phi, DEG * theta, DEG * psi)
 
 
 def euler_rates():
@@ -52,10 +51,11 @@ def euler_rates():
     return B * (g - sp.Matrix([b_x, b_y, b_z]) / HOUR)
 
 
-def measurements():
+def measurements(C=None):
     """``mag = C mref`` (uT) and the sun sensor's ``atan2(s_x, s_z)``, ``atan2(s_y, s_z)``
-    (deg) of ``s = C sref``."""
-    C = attitude_matrix()
+    (deg) of ``s = C sref``, for the attitude matrix ``C`` (default: the state's 3-2-1
+    matrix, :func:`attitude_matrix`; the MEKF's: :data:`ehf.models.attitude.C`)."""
+    C = attitude_matrix() if C is None else C
     m, s = C * mref, C * sref
     sig = NOISE
     out = [declare.Measurement(name, m[i], "uT", sigma=sig["mag_sigma"], range=FIELD_RANGE)
@@ -115,6 +115,10 @@ def model():
         signals=[declare.Signal(v, "uT", range=FIELD_RANGE) for v in mref]
         + [declare.Signal(v, "1", range=(-1.0, 1.0)) for v in sref],
         initial=initial_attitude,
+        # the same measurements written with the attitude matrix, for the MEKF; the
+        # reference frame is inertial
+        attitude=attitude.Attitude(angles=X[:3], biases=X[3:], rates=tuple(g),
+                                   measurements=tuple(m.expr for m in measurements(attitude.C))),
         doc="Gyros, a three-axis magnetometer and a two-axis sun sensor; exact 3-2-1 "
             "kinematics and Farrenkopf's gyro model (Markley & Crassidis 2014).")
 
