@@ -258,3 +258,64 @@ def test_two_models_loops_compiled_in_two_processes_run_their_own_code_in_a_thir
     assert alone["one"] != alone["two"]
     assert run("one", "two") == alone               # both loaded from the cache in a third
     assert run("two", "one") == alone
+
+
+def _small_attitude(**changes):
+    """A gyro-driven attitude seen by a vector sensor: the smallest model with an attitude."""
+    from ehf.models import attitude
+    ph, th, ps, bx, by, bz = sp.symbols("ph th ps bx by bz", real=True)
+    g1, g2, g3, r1, r2, r3 = sp.symbols("g1 g2 g3 r1 r2 r3", real=True)
+    deg = sp.pi / 180
+    Cm = attitude.matrix_321(deg * ph, deg * th, deg * ps)
+    v = Cm * sp.Matrix([r1, r2, r3])
+    states = [declare.State(s, "deg") for s in (ph, th, ps)] + \
+        [declare.State(s, "deg/h") for s in (bx, by, bz)]
+    kw = dict(states=states, inputs=[declare.Input(g, "deg/s") for g in (g1, g2, g3)],
+              signals=[declare.Signal(r, "1") for r in (r1, r2, r3)],
+              rate=[g1 - bx / 3600, g2 - by / 3600, g3 - bz / 3600, 0, 0, 0],
+              measurements=[declare.Measurement(f"v{i}", v[i], "1", 0.01, (-2, 2))
+                            for i in range(3)],
+              attitude=attitude.Attitude(angles=(ph, th, ps), biases=(bx, by, bz),
+                                         rates=(g1, g2, g3)))
+    kw.update(changes)
+    return declare.model("attitude_test", **kw), kw
+
+
+def test_a_declared_attitude_gives_the_mekf_its_model():
+    """Without measurements in C, the MEKF's are the declared ones at the exact 3-2-1 angles
+    of C: at C of the state's own angles they give the declared measurements."""
+    from ehf.filters import mekf
+    m, _ = _small_attitude()
+    assert m.attitude
+    x = np.array([10.0, -20.0, 30.0, 0.0, 0.0, 0.0])
+    r = np.array([0.6, 0.0, 0.8])
+    out = np.empty(3)
+    m.generated.mekf_h(mekf.attitude_matrix(mekf.quat_from_euler(x[:3])), r, m.p, out)
+    np.testing.assert_allclose(out, m.h(x, r), atol=1e-12)
+
+
+BAD_ATTITUDE = {
+    "state must be its three angles then its three biases": lambda kw: dict(
+        attitude=type(kw["attitude"])(angles=kw["attitude"].biases, biases=kw["attitude"].angles,
+                                      rates=kw["attitude"].rates)),
+    "gyro rates must be declared inputs": lambda kw: dict(
+        attitude=type(kw["attitude"])(angles=kw["attitude"].angles, biases=kw["attitude"].biases,
+                                      rates=sp.symbols("q1 q2 q3"))),
+    "angles must share one unit of deg, rad": lambda kw: dict(
+        states=[declare.State(s.symbol, "m") if i == 0 else s
+                for i, s in enumerate(kw["states"])]),
+    "may use the attitude matrix": lambda kw: dict(
+        attitude=type(kw["attitude"])(angles=kw["attitude"].angles, biases=kw["attitude"].biases,
+                                      rates=kw["attitude"].rates,
+                                      measurements=(kw["attitude"].angles[0], 0, 0))),
+}
+
+
+@pytest.mark.parametrize("cause", BAD_ATTITUDE)
+def test_a_bad_attitude_gets_one_line_naming_the_model_and_the_cause(cause):
+    _, kw = _small_attitude()
+    with pytest.raises(declare.DeclarationError) as err:
+        _small_attitude(**BAD_ATTITUDE[cause](kw))
+    message = str(err.value)
+    assert "\n" not in message and message.startswith("model 'attitude_test': ")
+    assert cause in message
