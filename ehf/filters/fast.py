@@ -151,9 +151,11 @@ def _bound_modules(model):
     return (recursion, kernel, sys.modules[__name__], model.generated)
 
 
-#: About how long the first compile of the EKF / EHF / SOEHF loop takes, in s, as the notices
-#: say (27.5-30.6 s measured on the 2-core machine on 2026-12-17, numba 0.68).
-COMPILE_SECONDS = 30
+#: About how long the first compile of the EKF / EHF / SOEHF loop of one model takes, in s,
+#: as the notices say (the first compare --no-figures on an empty cache: 18.7-20.5 s measured
+#: on the 2-core machine on 2026-12-18, numba 0.68, with another job running; a warm one
+#: 2.2-2.3 s).
+COMPILE_SECONDS = 20
 
 CACHE_DIR = cache_dir()
 if CACHE_DIR is not None:
