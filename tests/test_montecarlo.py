@@ -103,3 +103,17 @@ def test_notebook_figures_have_labels():
     titles = [a.get_title() for a in fig.axes if a.get_title()]
     # f1, f2, f3 and h1, h2 have second derivatives; the bias rows and IRES rows do not.
     assert len(titles) == 5 and "9 non-zero" in titles[3]
+
+
+def test_a_monte_carlo_of_another_model_runs_its_simulator_and_its_states():
+    """monte_carlo(model=...): the model's own simulated records, its states in its order,
+    seeded (the same call gives the same table) and scored like CBERS-2's."""
+    from ehf.models import catalog
+    kw = dict(filters=("ekf", "ehf"), options={"gamma": 1e-4}, model="pendulum", duration=10.0)
+    mc = mcm.monte_carlo(3, **kw)
+    assert list(dict.fromkeys(mc["state"])) == list(catalog.get("pendulum").state)
+    assert len(mc) == 3 * 2 * 2 and not mc["diverged"].any()
+    pd.testing.assert_frame_equal(mc, mcm.monte_carlo(3, **kw))
+    table = mcm.summary(mc)
+    assert list(table.columns.get_level_values(0).unique()) == ["angle", "rate", "diverged"]
+    assert (table[("angle", "mean")] < 0.1).all()        # the filters track the angle

@@ -14,7 +14,7 @@ import pandas as pd
 
 from ehf.filters import registry
 from ehf.models.cbers2 import simulate as sim
-from ehf.models.cbers2 import STATE
+from ehf.models.cbers2 import STATE    # policy_study: the CBERS-2 scenarios
 from ehf.runs.options import ENGINE, Options, resolve_engine
 from ehf.studies import plan
 from ehf.studies.stats import paired_bootstrap
@@ -25,9 +25,24 @@ def run_seeds(n_runs, base_seed=1000):
     return [base_seed + i for i in range(n_runs)]
 
 
+def _for_model(scenario, options, model):
+    """``(scenario, options)`` of a study of ``model`` (None: the options' own): another
+    model than CBERS-2 runs its simulator's own record (``"default"``)."""
+    from ehf.runs.pipeline import as_options
+    options = as_options(options, model)
+    if options.model_name != "cbers2" and scenario is sim.DEFAULT:
+        scenario = "default"
+    return scenario, options
+
+
+def _states(options):
+    from ehf.models import catalog
+    return catalog.get(options.model_name).state
+
+
 def monte_carlo(n_runs=40, scenario=sim.DEFAULT, filters=registry.PAPER, options=Options(),
                 base_seed=1000, duration=None, engine=ENGINE, workers=None, scheduler=None,
-                store=None):
+                store=None, model=None):
     """Run ``filters`` on ``n_runs`` simulated records.
 
     Parameters
@@ -35,9 +50,12 @@ def monte_carlo(n_runs=40, scenario=sim.DEFAULT, filters=registry.PAPER, options
     n_runs : int
         Number of records (seeds ``base_seed ... base_seed + n_runs - 1``).
     scenario : ehf.models.cbers2.simulate.Scenario
-        ``DEFAULT`` or ``STRESS`` (or your own); its seed is replaced per run.
+        ``DEFAULT`` or ``STRESS`` (or your own); its seed is replaced per run. Another
+        model's records are its simulator's own (:func:`ehf.models.catalog.simulator`).
     options : ehf.runs.options.Options
         The same for every run.
+    model : str or model, optional
+        The model (:mod:`ehf.models.catalog`; default the options', CBERS-2's).
     duration : float, optional
         Record length in s (default: the scenario's, one orbit).
     workers : int, optional
@@ -66,10 +84,12 @@ def monte_carlo(n_runs=40, scenario=sim.DEFAULT, filters=registry.PAPER, options
         raise ValueError(f"n_runs must be >= 1, got {n_runs}")
     filters = registry.check(filters)
     engine = resolve_engine(engine)
+    scenario, options = _for_model(scenario, options, model)
     seeds = run_seeds(n_runs, base_seed)
     spec = plan.Campaign(scenarios=(scenario,), filters=filters, seeds=tuple(seeds),
                          duration=duration, options=options, engine=engine)
-    return plan.as_monte_carlo(campaign_rows(spec, scheduler, store, workers), seeds, filters)
+    return plan.as_monte_carlo(campaign_rows(spec, scheduler, store, workers), seeds, filters,
+                               _states(options))
 
 
 def campaign_rows(spec, scheduler=None, store=None, workers=None):
@@ -94,12 +114,13 @@ def summary(mc):
         Index ``filter``, columns ``(state, "mean")`` and ``(state, "sem")``; diverged
         runs are excluded and counted in ``diverged``.
     """
+    states = list(dict.fromkeys(mc["state"]))          # the model's, in its order
     ok = mc[~mc["diverged"]]
     g = ok.groupby(["filter", "state"], sort=False)["rmse"]
     table = pd.DataFrame({"mean": g.mean(), "sem": g.sem()}).unstack("state")
     table = table.swaplevel(axis=1).reindex(columns=pd.MultiIndex.from_product(
-        [list(STATE), ["mean", "sem"]]))
-    table[("diverged", "")] = mc[mc["state"] == STATE[0]].groupby("filter", sort=False)["diverged"].sum()
+        [states, ["mean", "sem"]]))
+    table[("diverged", "")] = mc[mc["state"] == states[0]].groupby("filter", sort=False)["diverged"].sum()
     return table.reindex(list(dict.fromkeys(mc["filter"])))
 
 
@@ -128,9 +149,9 @@ def paired_ratio(mc, a="soehf", b="ekf", states=("eps_x", "eps_y", "eps_z")):
 
 def gamma_sweep(gammas, n_runs=10, scenario=sim.DEFAULT, filters=("ehf", "soehf"),
                 options=Options(), base_seed=2000, duration=None, engine=ENGINE, workers=None,
-                scheduler=None, store=None):
+                scheduler=None, store=None, model=None):
     """Monte Carlo at each ``gamma`` (the other options as given): mean RMSE, feasible
-    share and divergences.
+    share and divergences (of ``model``, as :func:`monte_carlo`).
 
     With ``scheduler`` (and optionally ``store``, see :func:`monte_carlo`) the whole sweep
     is one campaign on that Dask scheduler.
@@ -145,13 +166,14 @@ def gamma_sweep(gammas, n_runs=10, scenario=sim.DEFAULT, filters=("ehf", "soehf"
     gammas = [float(g) for g in gammas]
     seeds = run_seeds(n_runs, base_seed)
     filters = registry.check(filters)
+    scenario, options = _for_model(scenario, options, model)
     spec = plan.Campaign(scenarios=(scenario,), filters=filters, seeds=tuple(seeds),
                          gammas=tuple(gammas), duration=duration, options=options,
                          engine=engine)
     rows = campaign_rows(spec, scheduler, store, workers)
     out = []
     for g in gammas:
-        mc = plan.as_monte_carlo(rows[rows["gamma"] == g], seeds, filters)
+        mc = plan.as_monte_carlo(rows[rows["gamma"] == g], seeds, filters, _states(options))
         agg = mc.groupby(["filter", "state"], sort=False).agg(
             rmse=("rmse", "mean"), feasible_share=("feasible_share", "mean"),
             nominal_share=("nominal_share", "mean"), diverged=("diverged", "sum")).reset_index()
@@ -167,7 +189,7 @@ def largest_feasible_gamma(sweep, filter="soehf"):
 
     Returns ``nan`` when no swept gamma qualifies.
     """
-    rows = sweep[(sweep["filter"] == filter) & (sweep["state"] == STATE[0])]
+    rows = sweep[(sweep["filter"] == filter) & (sweep["state"] == sweep["state"].iloc[0])]
     honest = (rows["feasible_share"] == 1.0) & (rows["diverged"] == 0)
     if "nominal_share" in rows:
         honest &= rows["nominal_share"] == 1.0

@@ -387,10 +387,11 @@ def warm(engine="numba", model=catalog.DEFAULT, filters=registry.PAPER):
     return time.perf_counter() - start
 
 
-def as_monte_carlo(rows, seeds, filters):
+def as_monte_carlo(rows, seeds, filters, states=STATE):
     """A campaign's rows of one configuration per filter as :func:`ehf.studies.montecarlo.monte_carlo`'s
-    table (``run`` is the seed's position in ``seeds``). A failed run raises, as it would
-    have in :func:`~ehf.studies.montecarlo.monte_carlo`."""
+    table (``run`` is the seed's position in ``seeds``, the rows in the order of the model's
+    ``states``). A failed run raises, as it would have in
+    :func:`~ehf.studies.montecarlo.monte_carlo`."""
     failed = rows[rows["status"] == "failed"]
     if len(failed):
         r = failed.iloc[0]
@@ -400,7 +401,7 @@ def as_monte_carlo(rows, seeds, filters):
     out = rows.assign(run=rows["seed"].map(position(seeds)),
                       diverged=rows["status"] == "diverged",
                       _f=rows["filter"].map(position(filters)),
-                      _s=rows["state"].map(position(STATE))).sort_values(["run", "_f", "_s"])
+                      _s=rows["state"].map(position(states))).sort_values(["run", "_f", "_s"])
     cols = ["run", "seed", *MC_COLUMNS, "diverged"]
     return out[cols].astype({"run": int, "seed": int, "diverged": bool}).reset_index(drop=True)
 
