@@ -164,3 +164,25 @@ def test_the_ukf_runs_on_every_record_unless_restricted():
     assert (every.runs.groupby("variant").size() == 2).all() and not every.runs.diverged.any()
     one = L.run_scenario("tiny", scenario, Options(), n_runs=2, rungs=rungs, ukf_runs=1)
     assert one.runs.groupby("variant").size().to_dict() == {"ekf": 2, "ukf": 1}
+
+
+@pytest.mark.slow
+def test_the_ladder_runs_another_model_that_declares_an_attitude():
+    """The second spacecraft on the ladder's harness: its simulator's records, its states in
+    the attitude and bias blocks, its MEKF, the 'attitude' weighting its attitude gives it;
+    a model without an attitude is refused in one line."""
+    scenarios = L.scenarios(model="smallsat")
+    assert list(scenarios) == ["default"]
+    scenario, options = scenarios["default"]
+    rungs = [L.Variant("ekf", "ekf"), L.Variant("mekf", "mekf"),
+             L.Variant("ehf|attitude", "ehf", "attitude", 0.1)]   # below its limit, about 0.76
+    lad = L.run_scenario("default", scenario, options, n_runs=2, rungs=rungs)
+    assert set(lad.errors["state"]) == {"phi", "theta", "psi", "b_x", "b_y", "b_z"}
+    table = L.error_table(lad, "attitude")
+    assert (table["median"] < 0.1).all() and not lad.runs["diverged"].any()
+    assert {b for (_, _, b) in lad.nees} == set(L.metrics.NEES_BLOCKS)
+    h = lad.runs[lad.runs["variant"] == "ehf|attitude"].iloc[0]
+    assert h["J_attitude"] < h["bound"] == pytest.approx(10.0)
+    with pytest.raises(ValueError, match="declares none"):
+        L.run_scenario("default", L.scenarios(model="pendulum")["default"][0],
+                       Options(model_name="pendulum"), n_runs=1)

@@ -577,17 +577,21 @@ class Model:
         """``Q_gap`` across a bridged gap: none (a declared model's Q alone covers a gap)."""
         return np.zeros((self.n, self.n))
 
-    #: The named ``S_bar`` weightings a declared model knows.
-    s_bar_names = ("identity",)
+    @property
+    def s_bar_names(self):
+        """The named ``S_bar`` weightings of the model: ``"identity"``, and ``"attitude"``
+        (the angles only) where it declares an attitude."""
+        return ("identity", "attitude") if self.attitude else ("identity",)
 
     def s_bar(self, S_bar):
-        """Eq. 15's ``S_bar``: ``"identity"``, n diagonal values or an n x n matrix."""
+        """Eq. 15's ``S_bar``: a name of :attr:`s_bar_names`, n diagonal values or an n x n
+        matrix."""
         if isinstance(S_bar, str):
-            if S_bar != "identity":
-                raise ValueError(f"S_bar for the model {self.name!r} must be 'identity', "
-                                 f"{self.n} diagonal values or a {self.n}x{self.n} matrix; "
-                                 f"got {S_bar!r}")
-            return np.eye(self.n)
+            if S_bar not in self.s_bar_names:
+                raise ValueError(f"S_bar for the model {self.name!r} must be one of "
+                                 f"{self.s_bar_names}, {self.n} diagonal values or a "
+                                 f"{self.n}x{self.n} matrix; got {S_bar!r}")
+            return np.diag([1.0] * 3 + [0.0] * 3) if S_bar == "attitude" else np.eye(self.n)
         a = np.asarray(S_bar, dtype=float)
         return np.diag(a) if a.ndim == 1 else a
 

@@ -16,6 +16,10 @@ scenario's first DSS outage falls at 200-600 s of the window, the slew
 (:data:`ehf.models.cbers2.simulate.SLEW`) at 500-800 s. Scores are over the second half of each window
 (:func:`ehf.runs.metrics.converged_window`), 450-900 s.
 
+Another model that declares an attitude (:class:`ehf.models.attitude.Attitude`: its MEKF,
+and its first three states its angles) runs the same ladder on its simulator's own records:
+``run(model="smallsat")``, one scenario, ``"default"``.
+
 Settings (honest ones)
 ----------------------
 * EKF, UKF, MEKF: the default tuning (:func:`ehf.models.cbers2.tuning.default_tuning`).
@@ -44,6 +48,7 @@ from ehf.models.cbers2 import simulate as sim, tuning
 from ehf.runs import metrics, pipeline, scoring
 from ehf.models.cbers2 import OMEGA0, STATE
 from ehf.runs.options import ENGINE, Options, resolve_engine
+from ehf.studies import plan
 from ehf.studies.stats import paired_bootstrap
 from ehf.core.recursion import FilterError
 
@@ -90,8 +95,19 @@ def large_yaw_options(options=Options(), sigma=LARGE_YAW_SIGMA, dt=0.5):
     return options.replace(P0=P0)
 
 
-def scenarios(names=None):
-    """The ladder's scenarios: ``name -> (Scenario, Options)``, windows of :func:`window`."""
+def scenarios(names=None, model=None):
+    """The ladder's scenarios: ``name -> (Scenario, Options)``, windows of :func:`window`.
+
+    Another ``model`` than CBERS-2 (one that declares an attitude, for the MEKF and the
+    attitude blocks) has one scenario, ``"default"``: its simulator's own record
+    (:class:`ehf.studies.plan.ModelScenario`)."""
+    if model is not None and model != "cbers2":
+        from ehf.studies.plan import ModelScenario
+        names = ["default"] if names is None else list(names)
+        if names != ["default"]:
+            raise ValueError(f"the ladder of the model {model!r} has one scenario, 'default' "
+                             f"(its simulator's own record), got {names}")
+        return {"default": (ModelScenario.default(model), Options(model_name=model))}
     table = {"default": (sim.DEFAULT, Options()), "stress": (sim.STRESS, Options()),
              "large_yaw": (sim.MISSPECIFIED["large_yaw"], large_yaw_options()),
              "slew": (sim.SLEW, Options())}
@@ -128,7 +144,7 @@ def _options(variant, options):
     return options.replace(S_bar=variant.S_bar, gamma=variant.gamma)
 
 
-def score(a, result, filter, disturbance, denominator, s_bars=S_BARS):
+def score(a, result, filter, disturbance, denominator, s_bars=S_BARS, model=None):
     """Scores of one run against truth, as every run is scored (:mod:`ehf.runs.scoring`).
 
     Parameters
@@ -152,12 +168,15 @@ def score(a, result, filter, disturbance, denominator, s_bars=S_BARS):
         ``S_bar name -> energy ratio`` over the whole record, each weighted by that S_bar
         (:func:`ehf.runs.scoring.energy_ratio`), its denominator computed once per record.
     """
+    if model is None:
+        from ehf.models import cbers2
+        model = cbers2.model()
     scores = scoring.state_scores(a, result)
     per_state = {s: (float(r), float(m))
-                 for s, r, m in zip(STATE, scores["rmse"], scores["max_error"])}
+                 for s, r, m in zip(model.state, scores["rmse"], scores["max_error"])}
     nees = metrics.nees_blocks(a.t, result.x, result.P_diag, a.truth)
     J = {S: scoring.energy_ratio(result, a, disturbance, denominator, filter,
-                                 tuning.s_bar_matrix(S)) for S in s_bars}
+                                 model.s_bar(S)) for S in s_bars}
     return per_state, nees, J
 
 
@@ -213,13 +232,19 @@ def run_scenario(name, scenario, options=Options(), n_runs=30, base_seed=BASE_SE
     if n_runs < 1:
         raise ValueError(f"n_runs must be >= 1, got {n_runs}")
     engine = resolve_engine(engine)
+    model = options.model()
+    if model.name != "cbers2" and not getattr(model, "attitude", False):
+        raise ValueError(f"the ladder runs models that declare an attitude (its MEKF and its "
+                         f"attitude and bias blocks); the model {model.name!r} declares none")
+    # the first three states of every model the ladder runs are its attitude's angles
+    blocks = {s: "attitude" if i < 3 else "bias" for i, s in enumerate(model.state)}
     seeds = [base_seed + i for i in range(n_runs)]
-    first = sim.simulate(scenario, seed=seeds[0])
+    first = plan.simulate(scenario, seeds[0])
     rungs = variants(first, options, engine=engine, filters=filters) if rungs is None else rungs
 
     def one(task):
         i, seed = task
-        a = pipeline.arrays(sim.simulate(scenario, seed=seed))
+        a = pipeline.arrays(plan.simulate(scenario, seed), model=model)
         disturbance = scoring.energy(a, options, engine)
         denominator = scoring.energy_denominator(disturbance)
         err_rows, run_rows, nees = [], [], {}
@@ -236,14 +261,16 @@ def run_scenario(name, scenario, options=Options(), n_runs=30, base_seed=BASE_SE
             seconds = time.perf_counter() - t0
             base = dict(scenario=name, variant=v.name, run=i, seed=seed)
             if failed:
-                err_rows += [dict(base, state=s, rmse=np.nan, max_error=np.nan) for s in STATE]
+                err_rows += [dict(base, state=s, block=blocks[s], rmse=np.nan,
+                                  max_error=np.nan) for s in model.state]
                 J = {S: np.nan for S in S_BARS}
                 share, applies = np.nan, False
             else:
-                per_state, blocks, J = score(a, res, v.filter, disturbance, denominator)
-                err_rows += [dict(base, state=s, rmse=r, max_error=m)
+                per_state, nees_of, J = score(a, res, v.filter, disturbance, denominator,
+                                              model=model)
+                err_rows += [dict(base, state=s, block=blocks[s], rmse=r, max_error=m)
                              for s, (r, m) in per_state.items()]
-                nees.update({(v.name, b): arr for b, arr in blocks.items()})
+                nees.update({(v.name, b): arr for b, arr in nees_of.items()})
                 share = metrics.nominal_share(res.gamma_used, opts.nominal_gamma(v.filter))
                 applies = scoring.bound_applies(v.filter, opts, res, a)
             run_rows.append(dict(base, filter=v.filter, S_bar=v.S_bar, gamma=v.gamma,
@@ -271,11 +298,12 @@ def run_scenario(name, scenario, options=Options(), n_runs=30, base_seed=BASE_SE
 
 
 def run(names=None, n_runs=30, base_seed=BASE_SEED, ukf_runs=UKF_RUNS, engine=ENGINE,
-        workers=None, ukf_scenarios=UKF_SCENARIOS):
-    """:func:`run_scenario` on each of the ladder's :func:`scenarios` (default: all); the
-    UKF on ``ukf_runs`` records (None: all) of ``ukf_scenarios`` (None: all)."""
+        workers=None, ukf_scenarios=UKF_SCENARIOS, model=None):
+    """:func:`run_scenario` on each of the ladder's :func:`scenarios` (default: all) of
+    ``model`` (default CBERS-2); the UKF on ``ukf_runs`` records (None: all) of
+    ``ukf_scenarios`` (None: all)."""
     out = None
-    for name, (scenario, options) in scenarios(names).items():
+    for name, (scenario, options) in scenarios(names, model).items():
         part = run_scenario(name, scenario, options, n_runs, base_seed,
                             ukf_runs if ukf_scenarios is None or name in ukf_scenarios else 0,
                             engine, workers)
@@ -289,7 +317,8 @@ def summary_errors(errors):
     """Per run: the RMS over the three angles (deg) and over the three biases (deg/h) of the
     per-state RMSE, and the largest error of each block, over the window."""
     e = errors.copy()
-    e["block"] = np.where(e["state"].isin(STATE[:3]), "attitude", "bias")
+    if "block" not in e:          # rows made elsewhere: CBERS-2's state names
+        e["block"] = np.where(e["state"].isin(STATE[:3]), "attitude", "bias")
     g = e.groupby(["scenario", "variant", "run", "block"], sort=False)
     out = pd.DataFrame({"rmse": g["rmse"].apply(lambda r: float(np.sqrt(np.mean(r**2)))),
                         "max_error": g["max_error"].max()}).reset_index()
