@@ -55,6 +55,40 @@ def comparable(rows):
 
 # ---------------------------------------------------------------- without a cluster
 
+def test_a_campaign_in_process_stores_what_the_threads_of_run_here_compute(tmp_path):
+    """scheduler=IN_PROCESS: the same tasks, store and resumption as on a cluster, on
+    threads here; the rows are those of ehf.studies.plan.run_here."""
+    spec = small(seeds=range(3))
+    report = cmp.run_campaign(spec, tmp_path / "st", scheduler=cmp.IN_PROCESS, workers=2)
+    assert report.progress.done == len(spec.keys()) and report.workers == 2
+    assert_each_run_once(tmp_path / "st", spec)
+    here = cmp.plan.run_here(spec, workers=2)
+    pd.testing.assert_frame_equal(comparable(Store(tmp_path / "st").read()),
+                                  comparable(here[list(COLUMNS)]), check_dtype=False)
+    again = cmp.run_campaign(spec, tmp_path / "st", scheduler=cmp.IN_PROCESS)
+    assert again.progress.done == 0                              # resumed: nothing left
+
+
+def test_the_command_runs_in_process_when_asked(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "ehf", "campaign", "--store", "st", "--seeds",
+                           "2", "--duration", "60", "--filters", "ekf", "--in-process"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert "on threads in this process" in done.stderr and "Dask cluster" not in done.stderr
+    assert "2 runs in" in done.stdout and "thread(s)" in done.stdout
+    assert len(Store(tmp_path / "st").read()) == 2 * 6
+
+
+def test_the_command_says_when_a_local_cluster_does_not_pay_off():
+    """The filters' work per worker against a local cluster's start: a handful of short
+    records is far below it, a campaign of many orbit-long records far above."""
+    pays, seconds = cmp.cluster_pays_off(small(seeds=range(3)), workers=2)
+    assert not pays and 0 < seconds < cmp.CLUSTER_START_SECONDS
+    big = cmp.Campaign(filters=("ekf", "ehf", "soehf"), seeds=tuple(range(200)))
+    pays, seconds = cmp.cluster_pays_off(big, workers=2)
+    assert pays and seconds > cmp.CLUSTER_START_SECONDS
+
+
 def test_the_dashboard_address_is_told_where_the_cluster_has_one():
     class Client:
         def __init__(self, services, fails=False):

@@ -258,7 +258,9 @@ options) goes into --store as it finishes: one row per run, filter and state, wi
 status (ok, diverged, failed with the error). Running the same command again skips every
 run already stored and completes the rest, so a campaign killed at any point resumes with
 the same command, having lost only the runs in flight. Without --scheduler a local Dask
-cluster (one worker process per core, on 127.0.0.1 only) is started and stopped.
+cluster (one worker process per core, on 127.0.0.1 only) is started and stopped; with
+--in-process the runs go on threads in this process (a small campaign's filters take less
+time than the cluster's start, and the command says so).
 
 A --spec TOML file may give any of: store, scenario, filters, gamma, S_bar, infeasible,
 seeds ("A:B" or N), duration, workers, scheduler, engine, and an [options] table of
@@ -304,6 +306,10 @@ def _campaign_parser(sub, scenarios, common):
     k.add_argument("--scheduler", metavar="ADDRESS",
                    help="use a running Dask scheduler, e.g. tcp://127.0.0.1:8786, instead of "
                         "starting a local cluster")
+    k.add_argument("--in-process", action="store_true",
+                   help="run on threads in this process, without Dask's cluster: faster for "
+                        "a campaign whose filters take less time than a local cluster takes "
+                        "to start (the command says when)")
     k.add_argument("--engine", choices=opt.ENGINES, help="as for compare (default: auto)")
     k.add_argument("--compact", action="store_true",
                    help="merge the store's parts into one file at the end")
@@ -705,14 +711,22 @@ def campaign(args):
     store.prepare()            # refused before the plan is printed (run_campaign checks too)
     quiet = args.quiet
     tasks = spec_.tasks()
+    scheduler = cmp.IN_PROCESS if getattr(args, "in_process", False) else given("scheduler")
     if not quiet:
         workers = given("workers")
-        where = given("scheduler") or (f"a local cluster of {workers} worker(s)" if workers
-                                       else "a local cluster, one worker per core")
+        local = f"{workers} worker(s)" if workers else "one worker per core"
+        where = {None: f"a local cluster, {local}",
+                 cmp.IN_PROCESS: "threads in this process"}.get(scheduler, scheduler)
         print(f"campaign: {sum(len(t.filters) for t in tasks)} runs ({len(spec_.seeds)} seeds x "
               f"{len(tasks) // len(spec_.seeds)} scenario and option sets x {len(spec_.filters)} "
               f"filters) "
               f"into {store.path}, on {where}", file=sys.stderr, flush=True)
+        if scheduler is None:
+            pays, seconds = cmp.cluster_pays_off(spec_, workers)
+            if not pays:
+                print(f"note: its filters take about {seconds:.1f} s per worker, less than a "
+                      f"local cluster takes to start (about {cmp.CLUSTER_START_SECONDS:.0f} s): "
+                      "--in-process runs it sooner", file=sys.stderr, flush=True)
     tty = sys.stderr.isatty()
 
     def say(text):
@@ -720,7 +734,7 @@ def campaign(args):
         if not quiet:
             print(("\r\033[K" if tty else "") + text, file=sys.stderr, flush=True)
 
-    report = cmp.run_campaign(spec_, store, scheduler=given("scheduler"),
+    report = cmp.run_campaign(spec_, store, scheduler=scheduler,
                               workers=given("workers"),
                               progress=None if quiet else cmp.print_progress, say=say)
     if not quiet and tty:
@@ -736,9 +750,11 @@ def campaign(args):
         print(f"{report.replaced} worker(s) left the cluster during the campaign (died or "
               f"restarted); their runs were run again elsewhere or stored as failed")
     if report.workers:
+        start, who = (("the threads", "thread(s)") if scheduler == cmp.IN_PROCESS
+                      else ("the cluster", "worker(s)"))
         print(f"{report.progress.done} runs in {wall:.1f} s wall time ({report.start_s:.1f} s "
-              f"starting the cluster and the compiled filters, {report.wall_s:.1f} s running "
-              f"on {report.workers} worker(s)); kernel time {report.kernel_s:.1f} s, running "
+              f"starting {start} and the compiled filters, {report.wall_s:.1f} s running "
+              f"on {report.workers} {who}); kernel time {report.kernel_s:.1f} s, running "
               f"/ (kernel / workers) = {report.overhead:.2f}")
     else:
         print(f"nothing to run: all {report.progress.total} runs were in the store; "

@@ -24,6 +24,7 @@ compiled kernels are warmed once per worker (:class:`Warmup`).
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import itertools
 import logging
@@ -72,6 +73,15 @@ CONNECT_TIMEOUT = 10.0
 #: 1.4x as long on a worker as in a plain process (a fifth of the filters' time, spent
 #: on page faults). glibc's default, which adapts to the program, is kept instead.
 DROPPED_ENVIRON = ("MALLOC_TRIM_THRESHOLD_",)
+#: The ``scheduler`` that runs a campaign on threads in this process: no cluster to start,
+#: the same tasks, store and resumption (the compiled filters release the GIL).
+IN_PROCESS = "in-process"
+#: Seconds a local cluster takes to start and warm its workers (3-5.5 s measured on the
+#: 2-core VM, docs/performance.md), and about how long one compiled filter-step takes on
+#: one core, with the record's simulation and scoring (1.6-3.6 us measured): what
+#: :func:`cluster_pays_off` weighs.
+CLUSTER_START_SECONDS = 4.0
+STEP_SECONDS = 3e-6
 
 __all__ = ["Campaign", "Task", "run_campaign", "collect", "stored_rows", "summary",
            "config_key", "warm", "connect", "parse_seeds"]
@@ -160,6 +170,15 @@ def connect(scheduler=None, workers=None, timeout=START_TIMEOUT, say=None):
         ``say(text)``: what it is doing (starting the cluster, its dashboard's address).
     """
     say = say or _quiet
+    if scheduler == IN_PROCESS:
+        n = workers or os.cpu_count() or 1
+        say(f"running in this process on {n} thread(s): no cluster to start")
+        here = _Here(n)
+        try:
+            yield here
+        finally:
+            here.pool.shutdown(wait=True, cancel_futures=True)
+        return
     if scheduler is not None:
         say(f"connecting to the scheduler at {scheduler}")
         with Client(scheduler, timeout=CONNECT_TIMEOUT) as client:
@@ -190,6 +209,54 @@ def connect(scheduler=None, workers=None, timeout=START_TIMEOUT, say=None):
             yield client
     finally:
         cluster.close(timeout=timeout)
+
+
+class _Here:
+    """What :func:`run_campaign` asks of a Dask client, on threads in this process
+    (:data:`IN_PROCESS`)."""
+
+    def __init__(self, workers):
+        self.workers = workers
+        self.pool = concurrent.futures.ThreadPoolExecutor(workers)
+
+    def submit(self, fn, *args, pure=False):
+        future = self.pool.submit(fn, *args)
+        future.release = lambda: None
+        return future
+
+    def scheduler_info(self, n_workers=-1):
+        return {"workers": {f"thread-{i}": {} for i in range(self.workers)}}
+
+    def register_plugin(self, plugin):
+        """Nothing: the filters were warmed in this process (:func:`warm`)."""
+
+
+class _Completed:
+    """``distributed.as_completed`` for the futures of :class:`_Here`: ``add`` and
+    ``batches`` (those finished since the last batch)."""
+
+    def __init__(self):
+        self.pending = set()
+
+    def add(self, future):
+        self.pending.add(future)
+
+    def batches(self):
+        while self.pending:
+            done, self.pending = concurrent.futures.wait(
+                self.pending, return_when=concurrent.futures.FIRST_COMPLETED)
+            yield list(done)
+
+
+def cluster_pays_off(campaign, workers=None):
+    """``(pays, seconds)``: about how many seconds the filters of ``campaign`` take per local
+    worker (``workers``, default one per core; :data:`STEP_SECONDS` per filter-step), and
+    whether that is more than starting a local cluster costs
+    (:data:`CLUSTER_START_SECONDS`). Where it is not, :data:`IN_PROCESS` is faster."""
+    n = workers or os.cpu_count() or 1
+    steps = sum(len(t.filters) * plan.record_steps(t.record) for t in campaign.tasks())
+    seconds = steps * STEP_SECONDS / n
+    return seconds > CLUSTER_START_SECONDS, seconds
 
 
 @dataclass
@@ -247,9 +314,11 @@ def run_campaign(campaign, store, scheduler=None, workers=None, progress=None,
     campaign : Campaign
     store : ehf.studies.store.Store or path
     scheduler : str, optional
-        Address of a running Dask scheduler; None starts a local cluster (:func:`connect`).
+        Address of a running Dask scheduler; None starts a local cluster (:func:`connect`);
+        :data:`IN_PROCESS` runs the tasks on threads here (faster for a campaign whose
+        filters take less than a cluster's start, :func:`cluster_pays_off`).
     workers : int, optional
-        Local workers (default: one per core); ignored with ``scheduler``.
+        Local workers or threads (default: one per core); ignored with an address.
     progress : callable, optional
         ``progress(Progress)``, called after every batch of results is stored.
     in_flight : int, optional
@@ -306,7 +375,7 @@ def run_campaign(campaign, store, scheduler=None, workers=None, progress=None,
         count.started = time.perf_counter()
         queue = iter(in_tasks(todo, n_workers))
         running = {}
-        results = as_completed()
+        results = _Completed() if isinstance(client, _Here) else as_completed()
 
         def submit():
             for group in itertools.islice(queue, max(0, limit - len(running))):
