@@ -148,9 +148,10 @@ class Attitude:
     measurements: tuple | None = None
 
 
-def expressions(att, angle_unit, bias_unit, rate_unit, h):
+def expressions(att, angle_unit, bias_unit, rate_unit, h, dt):
     """The MEKF's expressions for an attitude ``att`` (:class:`Attitude`) of units
-    ``angle_unit``, ``bias_unit``, ``rate_unit`` and the declared measurements ``h``.
+    ``angle_unit``, ``bias_unit``, ``rate_unit``, the declared measurements ``h`` and the
+    sample interval's symbol ``dt`` (:data:`ehf.models.declare.dt`).
 
     Returns
     -------
@@ -159,8 +160,6 @@ def expressions(att, angle_unit, bias_unit, rate_unit, h):
         ``d(angles)/da``), ``rate`` (the body rate w.r.t. inertial, rad/s), ``A`` and ``F``
         (6x6, ``F = I + dt A``), ``frame`` (the reference frame's rate, rad/s).
     """
-    from ehf.models.declare import dt
-
     if att.measurements is not None:
         hC = sp.Matrix([sp.sympify(e) for e in att.measurements])
     else:

@@ -426,7 +426,7 @@ def _attitude_sources(d):
     a = d.attitude
     unit = {str(v.symbol): v.unit for v in (*d.states, *d.inputs)}
     ex = attitude.expressions(a, unit[str(a.angles[0])], unit[str(a.biases[0])],
-                              unit[str(a.rates[0])], d.h)
+                              unit[str(a.rates[0])], d.h, dt)
     names = lambda group: [str(v.symbol) for v in group]   # noqa: E731
     return attitude.sources(ex, [str(b) for b in a.biases], names(d.inputs), names(d.signals),
                             names(d.constants), unit[str(a.angles[0])])

@@ -7,7 +7,7 @@ kind may call it); ``p`` holds the constants in declared order."""
 import math
 
 NAME = 'cbers2'
-DIGEST = '4e0e0eb676f8d873'
+DIGEST = 'fa5247c43cfff0ee'
 LINEAR = False
 
 

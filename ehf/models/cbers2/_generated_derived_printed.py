@@ -7,7 +7,7 @@ kind may call it); ``p`` holds the constants in declared order."""
 import math
 
 NAME = 'cbers2'
-DIGEST = '6d31a1e0208a719b'
+DIGEST = '15ce7f78cecc5d3d'
 LINEAR = False
 
 

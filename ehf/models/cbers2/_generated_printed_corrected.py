@@ -7,7 +7,7 @@ kind may call it); ``p`` holds the constants in declared order."""
 import math
 
 NAME = 'cbers2'
-DIGEST = '16bb938d6c10d2bd'
+DIGEST = 'd2725ded8a7eea2d'
 LINEAR = False
 
 

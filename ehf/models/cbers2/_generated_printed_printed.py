@@ -7,7 +7,7 @@ kind may call it); ``p`` holds the constants in declared order."""
 import math
 
 NAME = 'cbers2'
-DIGEST = '16a55fcbf1cf9768'
+DIGEST = 'cafa6c63aded4a32'
 LINEAR = False
 
 
