@@ -191,6 +191,7 @@ def _tiny_run_arguments(m):
             fast.Outputs(*(getattr(out, f) for f in fast.Outputs._fields)), np.zeros(5))
 
 
+@pytest.mark.slow       # a UKF loop for this model compiles (about 20 s, once per machine)
 @pytest.mark.skipif(importlib.util.find_spec("numba") is None, reason="numba not installed")
 def test_the_compiled_ukf_runs_a_declared_model_as_the_reference_does():
     from ehf.filters import ukf

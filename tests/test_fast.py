@@ -71,6 +71,9 @@ def test_fast_equals_reference_over_the_whole_shipped_record(default, filter, op
     assert_same(ref, fa)
 
 
+# slow: each variant compiles its own loop; the quick subset holds the default variant's,
+# and tests/test_model.py every variant's generated code
+@pytest.mark.slow
 @pytest.mark.parametrize("kinematics,dss", [("printed", "corrected"), ("derived", "printed")])
 def test_fast_equals_reference_for_the_printed_equations(stress, kinematics, dss):
     options = Options(gamma=1e-3, kinematics=kinematics, dss=dss)
@@ -186,6 +189,7 @@ def test_gamma_limit_is_the_largest_gamma_a_whole_run_survives(weighting):
     assert hint > 2 * limit
 
 
+@pytest.mark.slow       # each model's loops compile anew (about 10-20 s each, once per machine)
 @pytest.mark.parametrize("name", ["smallsat", "pendulum"])
 @pytest.mark.parametrize("filter", ["ekf", "ehf", "soehf", "ukf"])
 def test_both_engines_agree_on_every_shipped_declared_model(name, filter):

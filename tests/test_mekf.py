@@ -253,6 +253,7 @@ def test_a_bridged_gap_runs_the_same_in_both_engines():
     assert np.all(gain > 0) and np.all(gain > 10 * ordinary), (gain, ordinary)
 
 
+@pytest.mark.slow       # smallsat's MEKF loop compiles (about 10 s, once per machine)
 def test_the_mekf_runs_a_declared_model_with_an_attitude_on_both_engines():
     """The small satellite declares its attitude (an inertial reference, the magnetometer and
     sun sensor written with the attitude matrix): the MEKF runs it, its engines agree, and
