@@ -104,7 +104,9 @@ def test_options_of_one_model_are_not_carried_to_another():
     with pytest.raises(ValueError, match="CBERS-2's model variants"):
         ehf.Options(model_name="smallsat", kinematics="printed")
     with pytest.raises(ValueError, match="S_bar for the model 'smallsat'"):
-        ehf.Options(model_name="smallsat", S_bar="attitude")
+        ehf.Options(model_name="smallsat", S_bar="si")          # CBERS-2's units only
+    # an attitude declared gives a model the attitude weighting
+    assert ehf.Options(model_name="smallsat", S_bar="attitude").S_bar == "attitude"
 
 
 def _smallsat():
@@ -180,7 +182,7 @@ def test_the_explorer_takes_a_model_its_panels_and_units_follow_it():
     e = Explorer(model="smallsat")
     assert list(e.axes) == list(catalog.get("smallsat").state)
     assert e.axes["b_x"].get_ylabel() == "[deg/h]" and "uT" not in e.gamma.description
-    assert e.weighting.options == ("identity",)
+    assert e.weighting.options == catalog.get("smallsat").s_bar_names == ("identity", "attitude")
     before = e.metrics.copy()
     e.gamma.value = 1e-4                          # a slider move re-runs the filters
     assert not e.metrics.equals(before) and "$b_x$" in e.readout.value

@@ -235,8 +235,8 @@ CBERS-2 (notebook 2): a constant seen only through the dynamics.
 ## 5 · The five filters
 
 The extended ladder (EKF, EHF, SOEHF and the a-posteriori EHF, `aehf`) and the UKF run any declared model; the MEKF is
-a quaternion filter written for CBERS-2's attitude and runs that model only. Here at γ = half the limit, so that Eq. 15
-holds at every step with room to spare:
+a quaternion filter, which runs a model that declares an attitude (`ehf.models.attitude.Attitude`: CBERS-2 and smallsat
+do), so it refuses the falling body. Here at γ = half the limit, so that Eq. 15 holds at every step with room to spare:
 """),
     code("""
 from ehf.filters import registry
@@ -244,7 +244,7 @@ FIVE = ("ekf", "ehf", "soehf", "aehf", "ukf")
 print("the filters:", ", ".join(f"{f} ({registry.get(f).label})" for f in registry.NAMES))
 try:
     ehf.compare(record, filters=("mekf",), model=body)
-except Exception as err:                                  # the MEKF refuses a model that is not CBERS-2
+except Exception as err:                                  # the MEKF refuses a model without an attitude
     print(f"mekf on {body.name}: {type(err).__name__}: {str(err).splitlines()[0]}")
 gamma = 0.5 * gamma_lim
 estimates, metrics, results = ehf.compare(record, filters=FIVE, options={"gamma": gamma}, model=body)
