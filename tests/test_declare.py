@@ -178,16 +178,17 @@ def test_the_compile_notice_knows_whether_a_declared_models_loop_is_cached():
 
 
 def _tiny_run_arguments(m):
-    """The arguments after ``variant`` of a compiled loop's call, for three steps."""
+    """The arguments after the model's constants of a compiled loop's call, for three steps."""
     from ehf.filters import fast
     X, Y, U, S, DT = _simulated(m, N=3)
     P0, Q, R = m.default_tuning(DT[0])
     p = recursion.Parameters(Q=Q, R=R)
     QS, NSUB, GQ, Q_gap = recursion.step_plan(None, None, 3, None, None, m.n)
     out = recursion.RunResult.empty(3, m.n, m.m)
-    return (fast.Inputs(Y, U, S, DT, QS, NSUB, GQ), fast.weights(p, Q_gap), p.config,
-            np.zeros(m.n), P0.copy(), np.zeros((m.n, m.n)), np.zeros(m.n),
-            recursion.gate_memory(m.m), 0,
+    ws = recursion.workspace(m.n, m.m, *fast.hessian_entries(m))
+    recursion.load(ws, np.zeros(m.n), P0, np.zeros((m.n, m.n)), np.zeros(m.n), Q=Q, R=R,
+                   S_bar=p.S_bar, Q_gap=Q_gap)
+    return (fast.Inputs(Y, U, S, DT, QS, NSUB, GQ), ws, p.config, np.full(m.m, np.nan), 0,
             fast.Outputs(*(getattr(out, f) for f in fast.Outputs._fields)), np.zeros(5))
 
 

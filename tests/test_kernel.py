@@ -28,18 +28,28 @@ def compiled():
     from ehf.core import kernel  # noqa: F401 - hands the twins to numba
 
     @numba.njit
+    def step_into(WS, y, CFG):
+        return recursion.step_into(WS[0], y, CFG[0])
+
     def step(x, P, Pbar, lam, y, at, Q, R, S_bar, CFG):
-        ws = recursion.workspace()
-        status, detail, min_eig, gamma_max, g, feasible = recursion.step_into(
-            ws, x, P, Pbar, lam, y, at, Q, R, S_bar, CFG[0])
-        return (status, detail, min_eig, gamma_max, g, feasible, ws.x_next.copy(),
-                ws.P_next.copy(), ws.Pbar_next.copy(), ws.lam_next.copy(), ws.x_post.copy(),
-                ws.PM_inv.copy(), ws.y_full.copy(), ws.rejected.copy())
+        WS = recursion.workspace(x.size, y.size)
+        recursion.load(WS, x, P, Pbar, lam, R=R, S_bar=S_bar)
+        ws = WS[0]
+        ws["Qj"] = Q
+        for name in recursion.ModelAt._fields:
+            ws[name] = getattr(at, name)
+        status, detail, min_eig, gamma_max, g, feasible = step_into(WS, y, CFG)
+        after = "_next" if CFG[0].second else ""       # first order: Pbar and lam carry over
+        return (status, detail, min_eig, gamma_max, g, feasible, ws["x_next"].copy(),
+                ws["P_next"].copy(), ws["Pbar" + after].copy(), ws["lam" + after].copy(),
+                ws["x_post"].copy(), ws["PM_inv"].copy(), ws["y_full"].copy(),
+                ws["rejected"].astype(bool))
 
     @numba.njit
     def smallest(A, start):
-        ws = recursion.workspace()
-        return recursion.smallest_eigenvalue(A, start, ws.T, ws.d, ws.c)
+        n = A.shape[0]
+        return recursion.smallest_eigenvalue(A, start, np.zeros((n, n)), np.zeros(n),
+                                             np.zeros(n))
 
     return step, smallest
 

@@ -44,8 +44,10 @@ def kn():
         return out
 
     @numba.njit
-    def trace_term(hessian, Pbar):
-        return rc.trace_term(hessian, Pbar)
+    def trace_terms(hessians, entries, count, Pbar):
+        out = np.zeros(hessians.shape[0])
+        rc.trace_terms_into(hessians, entries, count, Pbar, out)
+        return out
 
     @numba.njit
     def information(P_inv, H_k, R_inv):
@@ -56,24 +58,33 @@ def kn():
 
     @numba.njit
     def eq15_check(A, A_factor_inv, gamma, S_bar, s_scalar):
-        ws = rc.workspace()
-        return rc.eq15_check_into(A, A_factor_inv, gamma, S_bar, s_scalar, ws.W, ws.T, ws.d, ws.c)
+        n = A.shape[0]
+        return rc.eq15_check_into(A, A_factor_inv, gamma, S_bar, s_scalar, np.zeros((n, n)),
+                                  np.zeros((n, n)), np.zeros(n), np.zeros(n))
 
     @numba.njit
-    def covariance_form(P, H_k, R_k):
-        n, q = P.shape[0], H_k.shape[0]
-        ws = rc.workspace()
-        K, PM_inv = np.zeros((n, q)), np.zeros((n, n))
-        ok = rc.covariance_form(P, q, H_k, R_k, ws.T, ws.E, ws.L, ws.L_inv, ws.R_inv, K, PM_inv)
-        return ok, K, PM_inv
+    def _covariance_form(WS, q):
+        return rc.covariance_form(WS[0], q, True)
+
+    def covariance_form(P, H_k, R_k, y_res):
+        """Its K y~ and P M^-1, given the rows in use (the step reads H P from select_rows)."""
+        WS = rc.workspace()
+        ws, q = WS[0], H_k.shape[0]
+        ws["P"], ws["H_k"][:q], ws["R_k"][:q, :q], ws["y_res"][:q] = P, H_k, R_k, y_res
+        ws["HP"][:q] = H_k @ P
+        ok = _covariance_form(WS, q)
+        return ok, ws["Ky"].copy(), ws["PM_inv"].copy()
 
     @numba.njit
-    def predicted_state(x, fx, F, fH, Pbar, K, y_res, second):
-        n = x.shape[0]
-        Ky, x_post, x_next = np.zeros(n), np.zeros(n), np.zeros(n)
-        rc.predicted_state_into(x, fx, F, fH, Pbar, K, y_res, y_res.shape[0], second, Ky, x_post,
-                          x_next)
-        return x_post, x_next
+    def _predicted_state(WS, second):
+        rc.predicted_state_into(WS[0], second)
+
+    def predicted_state(x, fx, F, fH, Pbar, Ky, second):
+        WS = rc.workspace()
+        ws = WS[0]
+        ws["x"], ws["fx"], ws["F"], ws["fH"], ws["Pbar"], ws["Ky"] = x, fx, F, fH, Pbar, Ky
+        _predicted_state(WS, second)
+        return ws["x_post"].copy(), ws["x_next"].copy()
 
     @numba.njit
     def predicted_matrix(F, PM_inv, Q):
@@ -83,15 +94,17 @@ def kn():
         return out
 
     @numba.njit
-    def multiplier(F, P, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res):
-        n, q = F.shape[0], H_k.shape[0]
-        ws = rc.workspace()
-        ws.HtRinv[:, :q] = HtRinv
-        ws.H_k[:q] = H_k
-        ws.y_res[:q] = y_res
+    def _multiplier(WS, F, P, lam, g, S_bar, G_is_M, xi, q):
+        ws = WS[0]
         rc.matrix_vector(P, lam, ws.Pl)
-        ok = rc.multiplier_into(ws, F, lam, g, S_bar, G_is_M, xi, q)
-        return ok, ws.lam_next.copy()
+        return rc.multiplier_into(ws, F, lam, g, S_bar, G_is_M, xi, q)
+
+    def multiplier(F, P, lam, g, S_bar, G_is_M, xi, HtRinv, H_k, y_res):
+        WS = rc.workspace()
+        ws, q = WS[0], H_k.shape[0]
+        ws["HtRinv"][:, :q], ws["H_k"][:q], ws["y_res"][:q] = HtRinv, H_k, y_res
+        ok = _multiplier(WS, F, P, lam, g, S_bar, G_is_M, xi, q)
+        return ok, ws["lam_next"].copy()
 
     @numba.njit
     def quadratic_error(eta, Pbar, P, lam):
@@ -106,12 +119,16 @@ def kn():
         return rc.shifted_factor_exists(a, shift, S_bar, np.zeros_like(a))
 
     @numba.njit
-    def select_rows(y, hx, H, hH, R, P, Pbar, second, gate):
-        n, m = P.shape[0], R.shape[0]
-        ws = rc.workspace()
-        at = rc.ModelAt(np.zeros(n), np.zeros((n, n)), np.zeros((n, n, n)), hx, H, hH)
-        q = rc.select_rows(ws, y, at, R, P, Pbar, second, gate)
-        return ws.rows[:q].copy(), ws.y_res[:q].copy(), ws.rejected.copy()
+    def _select_rows(WS, y, second, gate, need_HP):
+        return rc.select_rows(WS[0], y, second, gate, need_HP)
+
+    def select_rows(y, hx, H, hH, R, P, Pbar, second, gate, need_HP=False):
+        WS = rc.workspace(P.shape[0], R.shape[0])
+        ws = WS[0]
+        ws["hx"], ws["H"], ws["hH"], ws["R"], ws["P"], ws["Pbar"] = hx, H, hH, R, P, Pbar
+        q = _select_rows(WS, y, second, gate, need_HP)
+        return (ws["rows"][:q].copy(), ws["y_res"][:q].copy(), ws["rejected"].astype(bool),
+                ws["HP"][:q].copy())
 
     @numba.njit
     def substep_Q(QS_j, Q, i, GQ_j, Q_gap):
@@ -120,7 +137,7 @@ def kn():
         return out
 
     return dict(substep_Q=substep_Q, factor=factor, tril_inverse=tril_inverse,
-                spd_inverse_from_factor=spd_inverse_from_factor, trace_term=trace_term,
+                spd_inverse_from_factor=spd_inverse_from_factor, trace_terms=trace_terms,
                 information=information, eq15_check=eq15_check, covariance_form=covariance_form,
                 predicted_state=predicted_state, predicted_matrix=predicted_matrix,
                 multiplier=multiplier, quadratic_error=quadratic_error,
@@ -173,9 +190,16 @@ def test_equation_twins(kn, n, m):
         hess = 0.5 * (fH[0] + fH[0].T)
         R_inv = np.linalg.inv(R)
         P_inv = np.linalg.inv(P)
-        # the second-order term of Eq. 11
-        assert kn["trace_term"](hess, Pbar) == pytest.approx(
-            rc.trace_terms(hess[None], np.array([0]), Pbar)[0], rel=1e-12, abs=1e-300)
+        # the second-order terms of Eq. 11: over every entry, and over the structural
+        # non-zeros only (the others zero, as the generated Hessians have them)
+        hessians = 0.5 * (fH + fH.transpose(0, 2, 1))
+        every = np.argwhere(np.ones_like(hessians, dtype=bool))
+        close(rc.trace_terms(hessians, np.arange(n), Pbar),
+              kn["trace_terms"](hessians, every, len(every), Pbar), 1e-12)
+        sparse = hessians * (rng.uniform(size=hessians.shape) < 0.1)
+        some = np.argwhere(sparse != 0)
+        close(rc.trace_terms(sparse, np.arange(n), Pbar),
+              kn["trace_terms"](sparse, some, len(some), Pbar), 1e-12)
         # Eqs. 10, 12, 15: the information matrix
         A_ref, HtRinv_ref = rc.information(P_inv, H, R_inv)
         A, HtRinv = kn["information"](P_inv, H, R_inv)
@@ -198,16 +222,16 @@ def test_equation_twins(kn, n, m):
         # the EKF's P M^-1 and K by the matrix inversion lemma (Eqs. 10, 12 at gamma = 0)
         PM_ref = rc.spd_inverse_from_factor(ca_inv)
         K_ref = rc.gain(PM_ref, HtRinv_ref)
-        ok, K, PM = kn["covariance_form"](P, H, R)
+        ok, Ky, PM = kn["covariance_form"](P, H, R, y_res)
         assert ok
         # two algorithms: the reference forms P^-1 and inverts A, the kernel factors
         # H P H^T + R; they differ by the rounding of both, eps cond(P) cond(A)
         both = 64 * EPS * cond * np.linalg.cond(P)
         close(PM_ref, PM, both)
-        close(K_ref, K, both)
-        # Eq. 11, first and second order
+        close(K_ref @ y_res, Ky, both)
+        # Eq. 11, first and second order (from K y~, the only use of K)
         for second in (False, True):
-            x_post, x_next = kn["predicted_state"](x, fx, F, fH, Pbar, K_ref, y_res, second)
+            x_post, x_next = kn["predicted_state"](x, fx, F, fH, Pbar, K_ref @ y_res, second)
             close(rc.predicted_state(fx, F, K_ref, y_res, fH, Pbar, second), x_next, 1e-12)
             close(x + K_ref @ y_res, x_post, 1e-12)
         # Eq. 12, and the process weight of sub-step i across a bridged gap
@@ -248,18 +272,26 @@ def test_measurement_rows_twin(kn):
             rows = rc.available_rows(y)
             res = rc.residual(y, hx, hH, Pbar, rows, second)
             kept, kept_res, rejected = rc.innovation_gate(rows, res, H, R, P, rc.GATE)
-            got_rows, got_res, got_rej = kn["select_rows"](y, hx, H, hH, R, P, Pbar, second,
-                                                           rc.GATE)
+            got_rows, got_res, got_rej, HP = kn["select_rows"](y, hx, H, hH, R, P, Pbar, second,
+                                                               rc.GATE)
             np.testing.assert_array_equal(kept, got_rows)
             np.testing.assert_allclose(kept_res, got_res, rtol=1e-12)
             np.testing.assert_array_equal(rejected, got_rej)
+            close(H[kept] @ P, HP, 1e-12)                 # the rows of H P the gain reuses
+            # the gate off: every present row, with H P only where asked for
+            got_rows, got_res, got_rej, HP = kn["select_rows"](y, hx, H, hH, R, P, Pbar, second,
+                                                               np.inf, True)
+            np.testing.assert_array_equal(rows, got_rows)
+            np.testing.assert_allclose(res, got_res, rtol=1e-12)
+            assert not got_rej.any()
+            close(H[rows] @ P, HP, 1e-12)
 
 
 #: The twins the tests above hold equal to their statements (step_into: tests/test_kernel.py).
-TESTED = {"factor_into", "tril_inverse_into", "spd_inverse_into", "trace_term", "select_rows",
-          "information_into", "covariance_form", "eq15_check_into", "predicted_state_into",
-          "predicted_matrix_into", "multiplier_into", "quadratic_error_into",
-          "shifted_factor_exists", "substep_Q", "step_into"}
+TESTED = {"factor_into", "tril_inverse_into", "spd_inverse_into", "trace_terms_into",
+          "select_rows", "information_into", "covariance_form", "eq15_check_into",
+          "predicted_state_into", "predicted_matrix_into", "multiplier_into",
+          "quadratic_error_into", "shifted_factor_exists", "substep_Q", "step_into"}
 
 
 def test_every_twin_is_tested_and_stands_beside_its_statement():

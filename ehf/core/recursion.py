@@ -408,14 +408,17 @@ def trace_terms(hessians, rows, Pbar):
 
 
 @compiled(of=trace_terms)
-def trace_term(hessian, Pbar):
-    """``tr[hessian Pbar]``: one second-order term of Eq. 11 (:func:`trace_terms`)."""
-    n = N_X
-    v = 0.0
-    for i in range(n):
-        for j in range(n):
-            v += hessian[i, j] * Pbar[j, i]
-    return v
+def trace_terms_into(hessians, entries, count, Pbar, out):
+    """``out[i] = tr[hessians[i] Pbar]`` for every component i: the second-order terms of
+    Eq. 11 (:func:`trace_terms`), summed over the entries ``(i, j, k)`` of
+    ``entries[:count]`` only, the structural non-zeros of the Hessians (those the model's
+    generated code writes, :func:`ehf.models.codegen.written_entries`; every entry where
+    nothing is known, :func:`workspace`). CBERS-2's Hessians have 29 of their 360."""
+    for i in range(out.shape[0]):
+        out[i] = 0.0
+    for t in range(count):
+        i, j, k = entries[t, 0], entries[t, 1], entries[t, 2]
+        out[i] += hessians[i, j, k] * Pbar[k, j]
 
 
 # ----------------------------------------------------------------------------- the equations
@@ -478,15 +481,22 @@ def innovation_gate(rows, y_res, H, R, P, gate):
 
 
 @compiled(of=(available_rows, residual, innovation_gate))
-def select_rows(ws, y, at, R, P, Pbar, second, gate):
+def select_rows(ws, y, second, gate, need_HP):
     """The rows in use: present (not NaN) and passed by the gate, into ``ws.rows``; their
     residual ``y~`` (Eq. 11, with the second-order term when ``second``) into ``ws.y_res``,
     the gate's flags into ``ws.rejected``, and ``ws.H_k``, ``ws.R_k``. Returns their number
-    q. :func:`available_rows`, :func:`residual` and
-    :func:`innovation_gate`."""
+    q. :func:`available_rows`, :func:`residual` and :func:`innovation_gate`.
+
+    Reads the model's ``ws.hx``, ``ws.H``, ``ws.hH`` and ``ws.R``, ``ws.P``, ``ws.Pbar``.
+    The gate's spread of row r is ``R_rr + (H P)_r H_r^T``; the rows ``(H P)_r`` of the rows
+    in use are kept in ``ws.HP`` (q x n), where the gate is on or ``need_HP`` asks for them
+    (the Kalman form of the gain, :func:`covariance_form`, uses them)."""
     n, m = N_X, N_Y
-    hx, H, hH = at.hx, at.H, at.hH
-    rows, y_res, rejected, H_k, R_k = ws.rows, ws.y_res, ws.rejected, ws.H_k, ws.R_k
+    hx, H, R, P = ws.hx, ws.H, ws.R, ws.P
+    rows, y_res, rejected, H_k, R_k, HP = ws.rows, ws.y_res, ws.rejected, ws.H_k, ws.R_k, ws.HP
+    gated = gate < np.inf
+    if second:
+        trace_terms_into(ws.hH, ws.hH_entries, ws.hH_count, ws.Pbar, ws.tr_h)
     q = 0
     for r in range(m):
         rejected[r] = False
@@ -494,15 +504,16 @@ def select_rows(ws, y, at, R, P, Pbar, second, gate):
             continue
         res = y[r] - hx[r]
         if second:
-            res -= 0.5 * trace_term(hH[r], Pbar)
-        if gate < np.inf:
+            res -= 0.5 * ws.tr_h[r]
+        if gated or need_HP:
             spread = R[r, r]
-            for i in range(n):
+            for i in range(n):                  # (H P)_r
                 Ph = 0.0
                 for j in range(n):
-                    Ph += P[i, j] * H[r, j]
+                    Ph += H[r, j] * P[j, i]
+                HP[q, i] = Ph
                 spread += H[r, i] * Ph
-            if gate_rejects(res, spread, gate):
+            if gated and gate_rejects(res, spread, gate):
                 rejected[r] = True
                 continue
         rows[q] = r
@@ -709,42 +720,52 @@ def gain(PM_inv, HtRinv):
 
 
 @compiled(of=(information, gain))
-def covariance_form(P, q, H_k, R_k, T, S, L, L_inv, S_inv, K, PM_inv):
-    """The EKF's ``P M^-1 = (P^-1 + H^T R^-1 H)^-1`` and ``K = P M^-1 H^T R^-1`` (Eqs. 10,
-    12 at gamma = 0) by the matrix inversion lemma: ``K = P H^T (H P H^T + R)^-1`` and
-    ``P M^-1 = P - K H P``, one q x q factor instead of two 6 x 6 ones. False where
-    ``H P H^T + R`` has no Cholesky factor. The EKF rung of :func:`step`."""
+def covariance_form(ws, q, with_PM):
+    """The EKF's ``K y~`` and ``P M^-1`` (Eqs. 10, 12 at gamma = 0; ``K`` itself is used
+    only as ``K y~``) by the matrix inversion lemma, ``K = P H^T S^-1`` and ``P M^-1 = P -
+    K H P`` with ``S = H P H^T + R``: one q x q factor ``S = L L^T`` instead of two 6 x 6
+    ones, and no inverse: with ``V = L^-1 H P`` and ``z = L^-1 y~``, ``K y~ = V^T z`` and
+    ``P M^-1 = P - V^T V``. Into ``ws.Ky`` and, where ``with_PM``, ``ws.PM_inv``. The EKF
+    rung of :func:`step`, and the a-posteriori rung's gain.
+
+    Reads ``ws.HP`` (``H P`` of the rows in use, :func:`select_rows`), which becomes V, and
+    ``ws.H_k``, ``ws.R_k``, ``ws.y_res``. False where ``H P H^T + R`` has no Cholesky
+    factor."""
     n = N_X
-    for a in range(q):                       # T = H P (q x n)
-        for j in range(n):
-            v = 0.0
-            for c in range(n):
-                v += H_k[a, c] * P[c, j]
-            T[a, j] = v
-    for a in range(q):                       # S = H P H^T + R
-        for b in range(a, q):
+    HP, H_k, R_k, S, z, y_res = ws.HP, ws.H_k, ws.R_k, ws.S, ws.z, ws.y_res
+    for a in range(q):                       # S = H P H^T + R (lower triangle)
+        for b in range(a + 1):
             v = R_k[a, b]
             for c in range(n):
-                v += T[a, c] * H_k[b, c]
+                v += HP[a, c] * H_k[b, c]
             S[a, b] = v
-            S[b, a] = v
-    if q > 0:
-        if not factor_into(S, q, L):
-            return False
-        invert_factor_into(L, q, L_inv, S_inv)
-    for i in range(n):                       # K = (H P)^T S^-1
-        for b in range(q):
-            v = 0.0
-            for a in range(q):
-                v += T[a, i] * S_inv[a, b]
-            K[i, b] = v
-    for i in range(n):                       # P M^-1 = P - K H P
-        for j in range(i, n):
-            v = P[i, j]
-            for a in range(q):
-                v -= K[i, a] * T[a, j]
-            PM_inv[i, j] = v
-            PM_inv[j, i] = v
+    if q > 0 and not factor_into(S, q, S):   # S = L L^T, L in place
+        return False
+    for a in range(q):                       # V = L^-1 H P, z = L^-1 y~
+        d = 1.0 / S[a, a]
+        v = y_res[a]
+        for c in range(a):
+            v -= S[a, c] * z[c]
+        z[a] = v * d
+        for j in range(n):
+            v = HP[a, j]
+            for c in range(a):
+                v -= S[a, c] * HP[c, j]
+            HP[a, j] = v * d
+    P, Ky, PM = ws.P, ws.Ky, ws.PM_inv
+    for i in range(n):                       # K y~ = V^T z
+        v = 0.0
+        for a in range(q):
+            v += HP[a, i] * z[a]
+        Ky[i] = v
+    if with_PM:
+        for i in range(n):                   # P M^-1 = P - V^T V
+            for j in range(i, n):
+                v = P[i, j]
+                for a in range(q):
+                    v -= HP[a, i] * HP[a, j]
+                PM[i, j] = v
+                PM[j, i] = v
     return True
 
 
@@ -757,24 +778,23 @@ def predicted_state(fx, F, K, y_res, fH, Pbar, second):
 
 
 @compiled(of=predicted_state)
-def predicted_state_into(x, fx, F, fH, Pbar, K, y_res, q, second, Ky, x_post, x_next):
+def predicted_state_into(ws, second):
     """Eq. 11, ``x_k+1 = f(x_k) + 1/2 sum_i e_i tr[d2f_i/dx2 Pbar_k] + F_k K_k y~_k``, and the
-    filtered ``x_k + K_k y~_k``. :func:`predicted_state`."""
+    filtered ``x_k + K_k y~_k``, from ``ws.Ky = K_k y~_k``, into ``ws.x_next`` and
+    ``ws.x_post``. :func:`predicted_state`."""
     n = N_X
+    x, fx, F, Ky, x_post, x_next = ws.x, ws.fx, ws.F, ws.Ky, ws.x_post, ws.x_next
     for i in range(n):
-        v = 0.0
-        for b in range(q):
-            v += K[i, b] * y_res[b]
-        Ky[i] = v
-        x_post[i] = x[i] + v
+        x_post[i] = x[i] + Ky[i]
     for i in range(n):
         v = 0.0
         for j in range(n):
             v += F[i, j] * Ky[j]
         x_next[i] = fx[i] + v
     if second:
+        trace_terms_into(ws.fH, ws.fH_entries, ws.fH_count, ws.Pbar, ws.tr_f)
         for i in range(n):
-            x_next[i] += 0.5 * trace_term(fH[i], Pbar)
+            x_next[i] += 0.5 * ws.tr_f[i]
 
 
 def predicted_matrix(F, PM_inv, Q):
@@ -1070,65 +1090,155 @@ def step(x, P, Pbar, lam, y, at, Q, R, S_bar, cfg):
                 min_eig, gamma_max, g, feasible, rejected)
 
 
-#: The buffers of one step, made once per record by :func:`workspace`; the names are the
-#: matrices of ``ehf.core.recursion.step``.
-Workspace = namedtuple("Workspace", [
-    "rows", "y_res", "y_full", "rejected",            # measurements present, y~, gate
-    "H_k", "R_k", "R_inv", "L", "L_inv",              # rows of H and R in use; factors
-    "P_inv", "A", "A_factor_inv", "E", "PM_inv",            # Eqs. 10, 12, 15
-    "HtRinv", "K", "Ky", "x_post", "x_next", "T", "P_next",  # Eqs. 10-12
-    "r", "FFt", "rhs", "lam_next", "Pl", "Pbar_next",        # Eqs. 13-14
-    "W", "d", "c", "w",                              # Eq. 15's eigenvalue; scratch
-    "A_inv"])                                        # the a-posteriori gain's A^-1
+#: The fields of a :func:`workspace`: the buffers of one step of the compiled engine, named
+#: after the matrices of :func:`step`, with their shapes in the sizes ``n`` (states), ``m``
+#: (measurements), ``kf`` and ``kh`` (the non-zeros of the Hessians of f and h).
+WORKSPACE = (
+    # the state x_k, P_k, Pbar_k, lam_k and the model's values at x_k (ModelAt's fields)
+    ("x", "n"), ("P", "nn"), ("Pbar", "nn"), ("lam", "n"),
+    ("fx", "n"), ("F", "nn"), ("fH", "nnn"), ("hx", "m"), ("H", "mn"), ("hH", "mnn"),
+    # the weights: Q, the gap's Q_gap, the sub-step's Qj (substep_Q), R and Eq. 15's S_bar
+    ("Q", "nn"), ("Q_gap", "nn"), ("Qj", "nn"), ("R", "mm"), ("S_bar", "nn"),
+    # the measurements in use: y~, the innovation (m,), H and R of the rows, (H P) of them,
+    # H P H^T + R and its factor, L^-1 y~, the second-order terms of h
+    ("y_res", "m"), ("y_full", "m"), ("H_k", "mn"), ("R_k", "mm"), ("R_inv", "mm"),
+    ("HP", "mn"), ("S", "mm"), ("z", "m"), ("tr_h", "m"),
+    # Eqs. 10, 12, 15: factors, P^-1, A, E, P M^-1, H^T R^-1 and its product with y~
+    ("L", "nn"), ("L_inv", "nn"), ("P_inv", "nn"), ("A", "nn"), ("A_factor_inv", "nn"),
+    ("E", "nn"), ("PM_inv", "nn"), ("HtRinv", "nm"), ("HtRy", "n"),
+    # Eqs. 10-12: K y~, the filtered and the next estimate, scratch, P_k+1, the terms of f
+    ("Ky", "n"), ("x_post", "n"), ("x_next", "n"), ("T", "nn"), ("P_next", "nn"),
+    ("tr_f", "n"),
+    # Eqs. 13-14
+    ("r", "m"), ("FFt", "nn"), ("rhs", "n"), ("lam_next", "n"), ("Pl", "n"),
+    ("Pbar_next", "nn"),
+    # Eq. 15's eigenvalue; scratch
+    ("W", "nn"), ("d", "n"), ("c", "n"), ("w", "n"))
+#: Its integer fields: the rows in use, the gate's memory (:func:`gate_memory`), the
+#: Hessians' entries and their number (:func:`trace_terms_into`), the rows whose ``R_inv``
+#: is held (a bit each; -1 none) and whether it had a factor, and whether the carried
+#: ``Pbar`` and ``lam`` are finite (read where they carry over unchanged).
+WORKSPACE_INT = (("rows", "m"), ("memory", "3m"), ("fH_entries", "f3"), ("hH_entries", "h3"),
+                 ("fH_count", ""), ("hH_count", ""), ("R_rows", ""), ("R_ok", ""),
+                 ("carried_finite", ""))
 
 
-@compiled(counts=True)  # allocates: with reference counting
-def workspace():
-    """The buffers of :func:`step`, at the kernel's sizes :data:`N_X` and :data:`N_Y`."""
-    n, m = N_X, N_Y
-    return Workspace(
-        rows=np.empty(m, np.int64), y_res=np.empty(m), y_full=np.empty(m),
-        rejected=np.zeros(m, np.bool_), H_k=np.zeros((m, n)), R_k=np.zeros((m, m)),
-        R_inv=np.zeros((m, m)), L=np.zeros((n, n)), L_inv=np.zeros((n, n)),
-        P_inv=np.zeros((n, n)), A=np.zeros((n, n)), A_factor_inv=np.zeros((n, n)),
-        E=np.zeros((n, n)), PM_inv=np.zeros((n, n)), HtRinv=np.zeros((n, m)),
-        K=np.zeros((n, m)), Ky=np.zeros(n), x_post=np.zeros(n), x_next=np.zeros(n),
-        T=np.zeros((n, n)), P_next=np.zeros((n, n)), r=np.zeros(m), FFt=np.zeros((n, n)),
-        rhs=np.zeros(n), lam_next=np.zeros(n), Pl=np.zeros(n), Pbar_next=np.zeros((n, n)),
-        W=np.zeros((n, n)), d=np.zeros(n), c=np.zeros(n), w=np.zeros(n),
-        A_inv=np.zeros((n, n)))
+def workspace(n=None, m=None, fH_entries=None, hH_entries=None):
+    """The buffers of the compiled step (:func:`step_into`) for ``n`` states and ``m``
+    measurements (default :data:`N_X`, :data:`N_Y`), made once per record: a one-element
+    structured array whose fields are :data:`WORKSPACE` (floats), :data:`WORKSPACE_INT` and
+    ``rejected`` (m bytes, the gate's flags).
+
+    One record, not an argument per buffer: compiled code passes it as one pointer, where
+    a tuple of some 40 arrays was some 300 words copied at every call, and its fields'
+    shapes are known when the step is compiled. ``fH_entries`` and ``hH_entries`` are the
+    Hessians' structural non-zeros ``(i, j, k)`` (:func:`ehf.models.codegen.written_entries`;
+    default every entry). The caller loads the state, the weights and
+    ``carried_finite`` (:func:`load`).
+    """
+    n = N_X if n is None else int(n)
+    m = N_Y if m is None else int(m)
+    dense = lambda a: [(i, j, k) for i in range(a) for j in range(n) for k in range(n)]
+    fe = np.array(dense(n) if fH_entries is None else fH_entries, dtype=np.int64).reshape(-1, 3)
+    he = np.array(dense(m) if hH_entries is None else hH_entries, dtype=np.int64).reshape(-1, 3)
+    sizes = {"n": (n,), "m": (m,), "3": (3,), "f": (max(1, len(fe)),), "h": (max(1, len(he)),)}
+    shape = lambda spec: sum((sizes[c] for c in spec), ())
+    dtype = np.dtype([(name, np.float64, shape(spec)) for name, spec in WORKSPACE]
+                     + [(name, np.int64, shape(spec)) for name, spec in WORKSPACE_INT]
+                     + [("rejected", np.uint8, (m,))], align=True)
+    ws = np.zeros(1, dtype=dtype)
+    w = ws[0]
+    w["fH_entries"][:len(fe)] = fe
+    w["hH_entries"][:len(he)] = he
+    w["fH_count"], w["hH_count"] = len(fe), len(he)
+    w["R_rows"] = -1
+    return ws
+
+
+def load(ws, x, P, Pbar, lam, Q=None, R=None, S_bar=None, Q_gap=None):
+    """Put a state (and the weights given) into a :func:`workspace`, and whether the
+    carried ``Pbar`` and ``lam`` are finite (what a first-order step checks of them)."""
+    w = ws[0]
+    for name, value in (("x", x), ("P", P), ("Pbar", Pbar), ("lam", lam), ("Q", Q), ("R", R),
+                        ("S_bar", S_bar), ("Q_gap", Q_gap)):
+        if value is not None:
+            w[name] = value
+    w["carried_finite"] = bool(np.all(np.isfinite(Pbar)) and np.all(np.isfinite(lam)))
+    w["R_rows"] = -1                         # R_inv is made again for the new weights
+
+
+@compiled()
+def rows_R_inverse(ws, q):
+    """``ws.R_inv = R_k^-1`` of the rows in use (:func:`step`'s ``R_inv``); False where
+    ``R_k`` has no Cholesky factor. Made only where the rows differ from those it was last
+    made for: ``ws.R`` is the same for a whole record, so the same rows give the same
+    values, which the shipped records reuse at nearly every step."""
+    m = N_Y
+    key = 0
+    if m < 62:
+        for a in range(q):
+            key |= 1 << ws.rows[a]
+    else:
+        key = -2                             # too many rows for a key: made every time
+    if key != ws.R_rows or key == -2:
+        ws.R_ok = factor_into(ws.R_k, q, ws.L)
+        if ws.R_ok:
+            invert_factor_into(ws.L, q, ws.L_inv, ws.R_inv)
+        ws.R_rows = key
+    return ws.R_ok != 0
+
+
+@compiled()
+def finite_step(ws, second):
+    """Whether ``x_next``, ``P_next``, ``Pbar_next`` and ``lam_next`` are finite, as
+    :func:`step` asks: one test without a branch per entry (where not ``second``, Pbar and
+    lam carry over, and ``ws.carried_finite`` says whether they are finite)."""
+    n = N_X
+    ok = True
+    for i in range(n):
+        ok &= abs(ws.x_next[i]) < np.inf     # False for inf and NaN
+        for j in range(n):
+            ok &= abs(ws.P_next[i, j]) < np.inf
+    if second:
+        for i in range(n):
+            ok &= abs(ws.lam_next[i]) < np.inf
+            for j in range(n):
+                ok &= abs(ws.Pbar_next[i, j]) < np.inf
+    else:
+        ok &= ws.carried_finite != 0
+    return ok
 
 
 @compiled(of=step)
-def step_into(ws, x, P, Pbar, lam, y, at, Q, R, S_bar, cfg):
-    """One step of Eqs. 10-15: :func:`step` into the buffers ``ws``.
+def step_into(ws, y, cfg):
+    """One step of Eqs. 10-15: :func:`step` on a :func:`workspace`.
 
-    Takes the arguments of :func:`step` (``at`` a
-    :class:`ModelAt`, ``cfg`` a record of :data:`CONFIG`) and
-    returns ``(status, detail, min_eig, gamma_max, gamma_used, feasible)``. The rest of
-    what that function returns is left in ``ws``: ``x_next``, ``P_next``, ``Pbar_next`` and
-    ``lam_next`` (where ``second``; else ``Pbar`` and ``lam`` carry over), ``x_post``,
-    ``PM_inv``, ``y_full`` and ``rejected``.
+    ``ws`` holds the state ``x, P, Pbar, lam``, the model's values at ``x`` (the fields of
+    :class:`ModelAt`), the step's process weight ``Qj`` and ``R``, ``S_bar``; ``y`` is the
+    measurement and ``cfg`` a record of :data:`CONFIG`. Returns ``(status, detail,
+    min_eig, gamma_max, gamma_used, feasible)``. The rest of what :func:`step` returns is
+    left in ``ws``: ``x_next``, ``P_next`` and, where ``second``, ``Pbar_next`` and
+    ``lam_next`` (else Pbar and lam carry over unchanged), ``x_post``, ``PM_inv``,
+    ``y_full`` and ``rejected``.
     """
     n, m = N_X, N_Y
     nan = np.nan
-    F, hinf, second, gamma, s_scalar = at.F, cfg.hinf, cfg.second, cfg.gamma, cfg.s_scalar
-    L, L_inv, A, A_factor_inv, E, PM_inv, HtRinv, K = (ws.L, ws.L_inv, ws.A, ws.A_factor_inv,
-                                                       ws.E, ws.PM_inv, ws.HtRinv, ws.K)
-    q = select_rows(ws, y, at, R, P, Pbar, second, cfg.gate)
+    hinf, second, gamma, s_scalar = cfg.hinf, cfg.second, cfg.gamma, cfg.s_scalar
+    F, P, S_bar = ws.F, ws.P, ws.S_bar
+    L, L_inv, A, A_factor_inv, E, PM_inv, HtRinv = (ws.L, ws.L_inv, ws.A, ws.A_factor_inv,
+                                                    ws.E, ws.PM_inv, ws.HtRinv)
+    kalman_gain = not hinf or cfg.posterior
+    q = select_rows(ws, y, second, cfg.gate, kalman_gain)
     if not hinf:                                                               # the EKF
         if not factor_into(P, n, L):
             return NOT_PD, P_MATRIX, nan, nan, 0.0, False
-        # E holds H P H^T + R and R_inv its inverse here: the buffers of the H-infinity rungs
-        # that this rung does not use
-        if not covariance_form(P, q, ws.H_k, ws.R_k, ws.T, E, L, L_inv, ws.R_inv, K, PM_inv):
+        # H P H^T + R can lack a factor only where R does, P having one
+        if not covariance_form(ws, q, True):
             return NOT_PD, R_MATRIX, nan, nan, 0.0, False
         min_eig, gamma_max, g, feasible = nan, nan, 0.0, True
     else:
-        if q > 0:
-            if not factor_into(ws.R_k, q, L):
-                return NOT_PD, R_MATRIX, nan, nan, 0.0, False
-            invert_factor_into(L, q, L_inv, ws.R_inv)
+        if q > 0 and not rows_R_inverse(ws, q):
+            return NOT_PD, R_MATRIX, nan, nan, 0.0, False
         if not factor_into(P, n, L):
             return NOT_PD, P_MATRIX, nan, nan, 0.0, False
         invert_factor_into(L, n, L_inv, ws.P_inv)
@@ -1143,7 +1253,7 @@ def step_into(ws, x, P, Pbar, lam, y, at, Q, R, S_bar, cfg):
             if status != OK:
                 return status, INFORMATION_MATRIX * (status == NOT_PD), nan, nan, 0.0, False
         min_eig, gamma_max = eq15_check_into(A, A_factor_inv, gamma, S_bar, s_scalar,
-                                        ws.W, ws.T, ws.d, ws.c)                  # (15)
+                                             ws.W, ws.T, ws.d, ws.c)             # (15)
         feasible = min_eig > 0.0
         prior_ok = (cfg.policy != GUARDED
                     or shifted_factor_exists(ws.P_inv, gamma * (1.0 + 1.0 / GUARD), S_bar, E))
@@ -1155,7 +1265,7 @@ def step_into(ws, x, P, Pbar, lam, y, at, Q, R, S_bar, cfg):
                     return status, INFORMATION_MATRIX * (status == NOT_PD), nan, nan, 0.0, False
             return EQ15_FAILED, 0, min_eig, gamma_max, gamma, False
         if g > 0.0 and shifted_factor_exists(A, g, S_bar, E):
-            invert_factor_into(E, n, L_inv, PM_inv)                                 # P_k M_k^-1
+            invert_factor_into(E, n, L_inv, PM_inv)                           # P_k M_k^-1
         else:
             if later:
                 status = information_factor(A, L, A_factor_inv)
@@ -1163,34 +1273,25 @@ def step_into(ws, x, P, Pbar, lam, y, at, Q, R, S_bar, cfg):
                     return status, INFORMATION_MATRIX * (status == NOT_PD), nan, nan, 0.0, False
             if g != 0.0:
                 return NOT_PD, EQ15_MATRIX, min_eig, gamma_max, g, feasible
-            spd_inverse_into(A_factor_inv, n, PM_inv)                   # E = A
+            spd_inverse_into(A_factor_inv, n, PM_inv)                         # E = A
         if cfg.posterior:   # (10) a-posteriori: K = P H^T (H P H^T + R)^-1, as the EKF's
-            if not covariance_form(P, q, ws.H_k, ws.R_k, ws.T, E, L, L_inv, ws.R_inv, K,
-                                   ws.A_inv):
+            if not covariance_form(ws, q, False):
                 return NOT_PD, R_MATRIX, min_eig, gamma_max, g, feasible
-        else:
-            for i in range(n):                                                 # (10)
+        else:               # (10) K y~ = P M^-1 (H^T R^-1 y~)
+            for i in range(n):
+                v = 0.0
                 for b in range(q):
-                    v = 0.0
-                    for j in range(n):
-                        v += PM_inv[i, j] * HtRinv[j, b]
-                    K[i, b] = v
-    predicted_state_into(x, at.fx, F, at.fH, Pbar, K, ws.y_res, q, second, ws.Ky, ws.x_post,
-                    ws.x_next)                                                 # (11)
+                    v += HtRinv[i, b] * ws.y_res[b]
+                ws.HtRy[i] = v
+            matrix_vector(PM_inv, ws.HtRy, ws.Ky)
+    predicted_state_into(ws, second)                                          # (11)
     if second:
-        matrix_vector(P, lam, ws.Pl)                               # P_k lam_k: (13) and (14)
-        if not multiplier_into(ws, F, lam, g, S_bar, cfg.G_is_M, cfg.xi, q):             # (13)
+        matrix_vector(P, ws.lam, ws.Pl)                         # P_k lam_k: (13) and (14)
+        if not multiplier_into(ws, F, ws.lam, g, S_bar, cfg.G_is_M, cfg.xi, q):     # (13)
             return NOT_PD, EQ13_MATRIX, min_eig, gamma_max, g, feasible
-        quadratic_error_into(cfg.eta, Pbar, ws.Pl, ws.Pbar_next)                     # (14)
-    else:
-        for i in range(n):
-            ws.lam_next[i] = lam[i]
-            for j in range(n):
-                ws.Pbar_next[i, j] = Pbar[i, j]
-    predicted_matrix_into(F, PM_inv, Q, ws.T, ws.P_next)                            # (12)
-
-    if not (finite_vector(ws.x_next) and finite_matrix(ws.P_next)
-            and finite_matrix(ws.Pbar_next) and finite_vector(ws.lam_next)):
+        quadratic_error_into(cfg.eta, ws.Pbar, ws.Pl, ws.Pbar_next)                # (14)
+    predicted_matrix_into(F, PM_inv, ws.Qj, ws.T, ws.P_next)                       # (12)
+    if not finite_step(ws, second):
         return NON_FINITE, 0, min_eig, gamma_max, g, feasible
     for r in range(m):
         ws.y_full[r] = nan

@@ -73,10 +73,11 @@ def loop_cache(name, modules):
     return CACHE_DIR.parent / f"{name}-{h.hexdigest()[:16]}"
 
 
-def cached_njit(loop, name, modules):
+def cached_njit(loop, name, modules, **options):
     """``numba.njit(loop)`` with numba's on-disk cache in a directory of its own beside
     :data:`CACHE_DIR`, keyed by the sources of ``modules`` (the module of ``loop`` and those
-    whose jitable functions it calls), so that an edit to any of them compiles anew.
+    whose jitable functions it calls), so that an edit to any of them compiles anew;
+    ``options`` are numba's (``_nrt=False`` for a loop that allocates nothing).
 
     The loops of :mod:`ehf.filters.mekf` and :mod:`ehf.filters.ukf` are compiled so; without a writable
     cache directory (:data:`CACHE_DIR` None) the loop is compiled uncached.
@@ -89,7 +90,7 @@ def cached_njit(loop, name, modules):
     if cache is not None:
         numba.config.CACHE_DIR = str(cache)
     try:
-        return numba.njit(cache=cache is not None, nogil=True)(loop)
+        return numba.njit(**{"cache": cache is not None, "nogil": True, **options})(loop)
     finally:
         numba.config.CACHE_DIR = saved
 
@@ -173,20 +174,22 @@ if CACHE_DIR is None:
 # nothing, so that code compiled either way may call them.
 
 
-def _model(p, second, x, u, dt, s, at):
-    """Evaluate the model's f, F, h, H (and their Hessians when ``second``) at ``x`` into
-    the buffers ``at`` (:class:`ehf.core.recursion.ModelAt`), with the constants ``p``.
+def _model(p, second, ws, u, dt, s):
+    """Evaluate the model's f, F, h, H (and their Hessians when ``second``) at ``ws.x`` into
+    the workspace ``ws`` (:func:`ehf.core.recursion.workspace`: the fields of
+    :class:`ehf.core.recursion.ModelAt`), with the constants ``p``.
 
     The generated functions (``_f`` ... ``_hH``, bound by :func:`compiled_loop`) write
-    every structurally non-zero entry, with no branches, so a caller zeroes the matrices
-    once, when it makes them, not at every step."""
-    _f(x, u, dt, p, at.fx)           # noqa: F821 -- bound by compiled_loop
-    _F(x, u, dt, p, at.F)            # noqa: F821
-    _h(x, s, p, at.hx)               # noqa: F821
-    _H(x, s, p, at.H)                # noqa: F821
+    every structurally non-zero entry, with no branches, so the matrices are zeroed once,
+    when the workspace is made, not at every step."""
+    x = ws.x
+    _f(x, u, dt, p, ws.fx)           # noqa: F821 -- bound by compiled_loop
+    _F(x, u, dt, p, ws.F)            # noqa: F821
+    _h(x, s, p, ws.hx)               # noqa: F821
+    _H(x, s, p, ws.H)                # noqa: F821
     if second:
-        _fH(x, u, dt, p, at.fH)      # noqa: F821
-        _hH(x, s, p, at.hH)          # noqa: F821
+        _fH(x, u, dt, p, ws.fH)      # noqa: F821
+        _hH(x, s, p, ws.hH)          # noqa: F821
 
 
 #: A record's per-step inputs as the compiled loops take them: measurements (N, 4), gyro
@@ -204,67 +207,66 @@ Outputs = namedtuple("Outputs", [f.name for f in dataclasses.fields(RunResult)])
 # copy of ehf.core.recursion, and a cached dispatcher's index would then name that copy's
 # types, which a later process cannot unpickle before it has made the copy.
 @kernel.jitable
-def advance(ws, x, P, Pbar, lam):
-    """Take the next state from the step's buffers ``ws`` (loops: cheaper than slices)."""
-    n = x.shape[0]
+def advance(ws, second):
+    """Take the next state from the step's buffers (loops: cheaper than slices); Pbar and
+    lam change only where ``second``."""
+    n = ws.x.shape[0]
     for a in range(n):
-        x[a] = ws.x_next[a]
-        lam[a] = ws.lam_next[a]
+        ws.x[a] = ws.x_next[a]
         for b in range(n):
-            P[a, b] = ws.P_next[a, b]
-            Pbar[a, b] = ws.Pbar_next[a, b]
+            ws.P[a, b] = ws.P_next[a, b]
+    if second:
+        for a in range(n):
+            ws.lam[a] = ws.lam_next[a]
+            for b in range(n):
+                ws.Pbar[a, b] = ws.Pbar_next[a, b]
 
 
-@register_jitable(nogil=True)   # allocates: with reference counting
-def _model_buffers(n, m):
-    """Buffers for the model's values at a step (:class:`ehf.core.recursion.ModelAt`), zeroed
-    once (:func:`_model`)."""
-    return recursion.ModelAt(np.empty(n), np.zeros((n, n)), np.zeros((n, n, n)), np.empty(m),
-                             np.zeros((m, n)), np.zeros((m, n, n)))
-
-
-def _record_loop(p, inp, W, CFG, x, P, Pbar, lam, memory, k0, out, info):
+def _record_loop(p, inp, WS, CFG, nothing, k0, out, info):
     """One chunk of a record: the model (constants ``p``), then
     :func:`ehf.core.recursion.step_into`, at every step (the template :func:`compiled_loop`
     compiles for a model).
 
     Step j propagates in ``inp.NSUB[j]`` sub-steps of ``inp.DT[j]`` (the first with the
-    measurement, the others without), each with the weight of :func:`ehf.core.recursion.substep_Q`. ``CFG`` is
-    :attr:`ehf.core.recursion.Parameters.config`. The state arrays ``x, P, Pbar, lam`` and
-    the gate's ``memory`` (:func:`ehf.core.recursion.recover_from_lockout`) are advanced in
-    place; the steps are written to ``out`` (:data:`Outputs`). A failure stops the loop
-    with ``info = (status, step, detail, min_eig, gamma_max)``.
+    measurement, the others with ``nothing``, NaN), each with the weight of
+    :func:`ehf.core.recursion.substep_Q`. ``WS`` is the run's
+    :func:`ehf.core.recursion.workspace`, which holds the state (advanced in place), the
+    weights and the gate's memory (:func:`ehf.core.recursion.recover_from_lockout`);
+    ``CFG`` is :attr:`ehf.core.recursion.Parameters.config`. The steps are written to
+    ``out`` (:data:`Outputs`). A failure stops the loop with ``info = (status, step,
+    detail, min_eig, gamma_max)``. Compiled without reference counting (it allocates
+    nothing; :data:`ehf.core.kernel.JITABLE`).
     """
     n, m = N_X, N_Y                  # noqa: F821 -- the model's sizes, bound by compiled_loop
+    ws = WS[0]
     cfg = CFG[0]
-    at = _model_buffers(n, m)
-    nothing = np.full(m, np.nan)
-    Qj = np.empty((n, n))
-    ws = recursion.workspace()
+    second = cfg.second
+    qs, gq, sub = np.nan, np.nan, -1     # the sub-step whose weight ws.Qj holds
     for j in range(inp.Y.shape[0]):
         for i in range(inp.NSUB[j]):
-            recursion.substep_Q(Qj, inp.QS[j], W.Q, i, inp.GQ[j], W.Q_gap)
+            if inp.QS[j] != qs or inp.GQ[j] != gq or i != sub:
+                recursion.substep_Q(ws.Qj, inp.QS[j], ws.Q, i, inp.GQ[j], ws.Q_gap)
+                qs, gq, sub = inp.QS[j], inp.GQ[j], i
             y = inp.Y[j] if i == 0 else nothing
-            _model(p, cfg.second, x, inp.U[j], inp.DT[j], inp.S[j], at)
-            status, detail, min_eig, gamma_max, g, feasible = recursion.step_into(
-                ws, x, P, Pbar, lam, y, at, Qj, W.R, W.S_bar, cfg)
+            _model(p, second, ws, inp.U[j], inp.DT[j], inp.S[j])
+            status, detail, min_eig, gamma_max, g, feasible = recursion.step_into(ws, y, cfg)
             if status != OK:
                 info[0], info[1], info[2], info[3], info[4] = (status, k0 + j, detail, min_eig,
                                                               gamma_max)
                 return
             if i == 0:
                 for a in range(n):
-                    out.x_prior[j, a] = x[a]
+                    out.x_prior[j, a] = ws.x[a]
                     out.x[j, a] = ws.x_post[a]
                     out.P_diag[j, a] = ws.PM_inv[a, a]
                 out.eq15_min_eig[j], out.gamma_max[j] = min_eig, gamma_max
                 out.gamma_used[j], out.feasible[j] = g, feasible
                 for a in range(m):
                     out.innovation[j, a] = ws.y_full[a]
-                    out.rejected[j, a] = ws.rejected[a]
-            advance(ws, x, P, Pbar, lam)
+                    out.rejected[j, a] = ws.rejected[a] != 0
+            advance(ws, second)
             if i == 0:
-                out.widened[j] = recursion.recover_from_lockout(P, memory, y, ws.rejected)
+                out.widened[j] = _lockout(ws.P, ws.memory, y, ws.rejected)  # noqa: F821
     info[0], info[1] = OK, k0 + inp.Y.shape[0]
 
 
@@ -315,9 +317,11 @@ def _bind(model):
         kernel.jitable(fn)
     tag = g.DIGEST
     evaluate = kernel.jitable(rebind(_model, fns, tag))
+    # the gate's lock-out rule as it stands, compiled like the step (it allocates nothing)
+    lockout = kernel.jitable(rebind(recursion.recover_from_lockout, {}, tag))
     body = rebind(_record_loop, {"_model": evaluate, "recursion": rec, "N_X": model.n,
-                                  "N_Y": model.m}, tag)
-    return cached_njit(body, "model", _bound_modules(model))
+                                  "N_Y": model.m, "_lockout": lockout}, tag)
+    return cached_njit(body, "model", _bound_modules(model), **kernel.JITABLE)
 
 
 def _compiled_for(model):
@@ -390,21 +394,40 @@ def run(model, parameters, state, Y, U, S, DT, q_scale=None, substeps=None, gap_
         if a.shape != shape:
             raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
     out = RunResult.empty(N, n, m)
-    x, P, Pbar, lam = (np.array(v, dtype=float) for v in (state.x, state.P, state.Pbar, state.lam))
-    memory = recursion.gate_memory(m)
-    info = np.zeros(5)
     p = parameters
-    W = weights(p, Q_gap)
+    ws = recursion.workspace(n, m, *hessian_entries(model))
+    recursion.load(ws, state.x, state.P, state.Pbar, state.lam, Q=p.Q, R=p.R, S_bar=p.S_bar,
+                   Q_gap=Q_gap)
+    nothing = np.full(m, np.nan)
+    info = np.zeros(5)
 
     for sl in loop.chunks(N, progress, NSUB):
-        record_loop(model.p, Inputs(Y[sl], U[sl], S[sl], DT[sl], QS[sl], NSUB[sl], GQ[sl]), W,
-                    p.config, x, P, Pbar, lam, memory, state.k + sl.start,
-                     Outputs(*(getattr(out, f)[sl] for f in Outputs._fields)), info)
+        record_loop(model.p, Inputs(Y[sl], U[sl], S[sl], DT[sl], QS[sl], NSUB[sl], GQ[sl]), ws,
+                    p.config, nothing, state.k + sl.start,
+                    Outputs(*(getattr(out, f)[sl] for f in Outputs._fields)), info)
         if int(info[0]) != OK:
             k = int(info[1])
             loop.raise_with_partial(lambda: recursion.raise_failure(
                 int(info[0]), k, int(info[2]), info[3], p.gamma, info[4]), out, k - state.k)
-    return out, recursion.State(x=x, P=P, Pbar=Pbar, lam=lam, k=state.k + N)
+    w = ws[0]
+    return out, recursion.State(x=w["x"].copy(), P=w["P"].copy(), Pbar=w["Pbar"].copy(),
+                                lam=w["lam"].copy(), k=state.k + N)
+
+
+_ENTRIES = {}
+
+
+def hessian_entries(model):
+    """The structural non-zeros ``(i, j, k)`` of the model's Hessians of f and h, as its
+    generated code writes them (:func:`ehf.models.codegen.written_entries`): the entries
+    the compiled step's second-order terms sum over."""
+    from ehf.models import codegen
+
+    g = model.generated
+    if g.DIGEST not in _ENTRIES:
+        _ENTRIES[g.DIGEST] = (codegen.written_entries(g.f_hessians),
+                              codegen.written_entries(g.h_hessians))
+    return _ENTRIES[g.DIGEST]
 
 
 def _residual_loop(p, X, Y, U, S, DT, out_w, out_v, fv, hv):
