@@ -32,6 +32,11 @@ def kn():
         return L, ok
 
     @numba.njit
+    def positive_definite(a):
+        n = a.shape[0]
+        return rc.positive_definite(a, np.zeros((n, n)), np.zeros(n))
+
+    @numba.njit
     def tril_inverse(L):
         out = np.zeros_like(L)
         rc.tril_inverse_into(L, L.shape[0], out)
@@ -136,7 +141,8 @@ def kn():
         rc.substep_Q(out, QS_j, Q, i, GQ_j, Q_gap)
         return out
 
-    return dict(substep_Q=substep_Q, factor=factor, tril_inverse=tril_inverse,
+    return dict(substep_Q=substep_Q, factor=factor, positive_definite=positive_definite,
+                tril_inverse=tril_inverse,
                 spd_inverse_from_factor=spd_inverse_from_factor, trace_terms=trace_terms,
                 information=information, eq15_check=eq15_check, covariance_form=covariance_form,
                 predicted_state=predicted_state, predicted_matrix=predicted_matrix,
@@ -174,6 +180,12 @@ def test_linear_algebra_twins(kn, n, m):
         close(rc.spd_inverse_from_factor(L_inv), kn["spd_inverse_from_factor"](L_inv), 1e-12)
         B = A - 2 * np.linalg.eigvalsh(A).max() * np.eye(n)     # indefinite: no factor
         assert rc.cholesky(B)[1] is False and not kn["factor"](B)[1]
+        assert kn["positive_definite"](A) and not kn["positive_definite"](B)
+        # just either side of singular, and not finite
+        smallest = np.linalg.eigvalsh(A).min()
+        for shift, verdict in ((0.999, True), (1.001, False)):
+            assert kn["positive_definite"](A - shift * smallest * np.eye(n)) is verdict
+        assert not kn["positive_definite"](np.where(A == A[0, 0], np.nan, A))
 
 
 @pytest.mark.parametrize("n,m", SIZES)
@@ -288,7 +300,7 @@ def test_measurement_rows_twin(kn):
 
 
 #: The twins the tests above hold equal to their statements (step_into: tests/test_kernel.py).
-TESTED = {"factor_into", "tril_inverse_into", "spd_inverse_into", "trace_terms_into",
+TESTED = {"factor_into", "positive_definite", "tril_inverse_into", "spd_inverse_into", "trace_terms_into",
           "select_rows", "information_into", "covariance_form", "eq15_check_into",
           "predicted_state_into", "predicted_matrix_into", "multiplier_into",
           "quadratic_error_into", "shifted_factor_exists", "substep_Q", "step_into"}

@@ -308,6 +308,30 @@ def factor_into(a, k, L):
     return True
 
 
+@compiled(of=cholesky)
+def positive_definite(a, G, r):
+    """Whether the symmetric ``a`` (n x n) is positive definite, :func:`cholesky`'s verdict,
+    where its factor is not used: from the pivots of ``a = L D L^T``, which need no square
+    root (``G`` holds ``L D`` below its diagonal and ``L^T`` above it, ``r`` the pivots'
+    inverses). A Cholesky factor waits at each column for a square root and then a
+    division, this for the division only."""
+    n = N_X
+    for j in range(n):
+        d = a[j, j]
+        for q in range(j):
+            d -= G[j, q] * G[q, j]
+        if not d > 0.0:                      # also false for NaN
+            return False
+        r[j] = 1.0 / d
+        for i in range(j + 1, n):
+            v = a[i, j]
+            for q in range(j):
+                v -= G[i, q] * G[q, j]
+            G[i, j] = v
+            G[j, i] = v * r[j]
+    return True
+
+
 def tril_inverse_by_loops(L):
     """:func:`tril_inverse` by forward substitution, as loops (see :func:`cholesky_by_loops`)."""
     n = L.shape[0]
@@ -1230,7 +1254,7 @@ def step_into(ws, y, cfg):
     kalman_gain = not hinf or cfg.posterior
     q = select_rows(ws, y, second, cfg.gate, kalman_gain)
     if not hinf:                                                               # the EKF
-        if not factor_into(P, n, L):
+        if not positive_definite(P, L, ws.d):              # P's factor would be unused
             return NOT_PD, P_MATRIX, nan, nan, 0.0, False
         # H P H^T + R can lack a factor only where R does, P having one
         if not covariance_form(ws, q, True):
