@@ -37,6 +37,13 @@ def kn():
         return rc.positive_definite(a, np.zeros((n, n)), np.zeros(n))
 
     @numba.njit
+    def sweep_inverse(a):
+        n = a.shape[0]
+        out = np.zeros_like(a)
+        ok = rc.sweep_inverse_into(a, out, np.zeros(n))
+        return out, ok
+
+    @numba.njit
     def tril_inverse(L):
         out = np.zeros_like(L)
         rc.tril_inverse_into(L, L.shape[0], out)
@@ -142,6 +149,7 @@ def kn():
         return out
 
     return dict(substep_Q=substep_Q, factor=factor, positive_definite=positive_definite,
+                sweep_inverse=sweep_inverse,
                 tril_inverse=tril_inverse,
                 spd_inverse_from_factor=spd_inverse_from_factor, trace_terms=trace_terms,
                 information=information, eq15_check=eq15_check, covariance_form=covariance_form,
@@ -181,10 +189,16 @@ def test_linear_algebra_twins(kn, n, m):
         B = A - 2 * np.linalg.eigvalsh(A).max() * np.eye(n)     # indefinite: no factor
         assert rc.cholesky(B)[1] is False and not kn["factor"](B)[1]
         assert kn["positive_definite"](A) and not kn["positive_definite"](B)
+        # the inverse by sweeps: the factor's inverse, and its verdict
+        inverse, ok = kn["sweep_inverse"](A)
+        assert ok and np.array_equal(inverse, inverse.T)
+        close(rc.spd_inverse_from_factor(rc.tril_inverse(L_ref)), inverse, 64 * EPS * cond)
+        assert not kn["sweep_inverse"](B)[1]
         # just either side of singular, and not finite
         smallest = np.linalg.eigvalsh(A).min()
         for shift, verdict in ((0.999, True), (1.001, False)):
             assert kn["positive_definite"](A - shift * smallest * np.eye(n)) is verdict
+            assert kn["sweep_inverse"](A - shift * smallest * np.eye(n))[1] is verdict
         assert not kn["positive_definite"](np.where(A == A[0, 0], np.nan, A))
 
 
@@ -300,7 +314,7 @@ def test_measurement_rows_twin(kn):
 
 
 #: The twins the tests above hold equal to their statements (step_into: tests/test_kernel.py).
-TESTED = {"factor_into", "positive_definite", "tril_inverse_into", "spd_inverse_into", "trace_terms_into",
+TESTED = {"factor_into", "positive_definite", "sweep_inverse_into", "tril_inverse_into", "spd_inverse_into", "trace_terms_into",
           "select_rows", "information_into", "covariance_form", "eq15_check_into",
           "predicted_state_into", "predicted_matrix_into", "multiplier_into",
           "quadratic_error_into", "shifted_factor_exists", "substep_Q", "step_into"}

@@ -380,36 +380,56 @@ def spd_inverse_into(L_inv, k, out):
             out[j, i] = v
 
 
+@compiled(of=(cholesky, tril_inverse, spd_inverse_from_factor))
+def sweep_inverse_into(a, B, c):
+    """``B = a^-1`` of the symmetric ``a`` (n x n), and whether ``a`` is positive definite
+    (:func:`cholesky`'s verdict), where :func:`step` forms an inverse from a Cholesky
+    factor: n sweeps of ``a`` (Gauss-Jordan elimination kept symmetric; ``c`` scratch).
+
+    Sweep k divides by the pivot ``B_kk``, the k-th pivot of ``a = L D L^T``, so every
+    pivot is positive exactly when ``a`` is positive definite; and after all n, ``B`` is
+    ``-a^-1``. The same inverse, to rounding (``eps cond(a)``), as a factor, its
+    triangular inverse and their product, which wait at each column of each of the three
+    for a square root or a division: the sweeps' updates are independent of each other,
+    and each waits only for its pivot. Works on the upper triangle, ``B`` symmetric on
+    return."""
+    n = N_X
+    for i in range(n):
+        for j in range(i, n):
+            B[i, j] = a[i, j]
+    for k in range(n):
+        d = B[k, k]
+        if not d > 0.0:                      # also false for NaN
+            return False
+        r = 1.0 / d
+        for i in range(k):
+            c[i] = B[i, k]
+        for i in range(k + 1, n):
+            c[i] = B[k, i]
+        for i in range(n):
+            if i != k:
+                f = c[i] * r
+                for j in range(i, n):
+                    if j != k:
+                        B[i, j] -= f * c[j]
+        for i in range(k):
+            B[i, k] = c[i] * r
+        for i in range(k + 1, n):
+            B[k, i] = c[i] * r
+        B[k, k] = -r
+    for i in range(n):
+        for j in range(i, n):
+            v = -B[i, j]
+            B[i, j] = v
+            B[j, i] = v
+    return True
+
+
 @compiled()
 def invert_factor_into(L, k, L_inv, out):
     """``out = (L L^T)^-1``, with ``L_inv = L^-1`` on the way (leading ``k x k`` blocks)."""
     tril_inverse_into(L, k, L_inv)
     spd_inverse_into(L_inv, k, out)
-
-
-@compiled()
-def solve_factor_into(L, b, z, out):
-    """``out = (L L^T)^-1 b`` by forward and back substitution (``z`` scratch; n x n)."""
-    n = N_X
-    for i in range(n):
-        v = b[i]
-        for j in range(i):
-            v -= L[i, j] * z[j]
-        z[i] = v / L[i, i]
-    for i in range(n - 1, -1, -1):
-        v = z[i]
-        for j in range(i + 1, n):
-            v -= L[j, i] * out[j]
-        out[i] = v / L[i, i]
-
-
-@compiled()
-def finite_vector(a):
-    """Whether every entry of the vector ``a`` is finite."""
-    for i in range(a.shape[0]):
-        if not np.isfinite(a[i]):
-            return False
-    return True
 
 
 @compiled()
@@ -584,6 +604,18 @@ def information_factor(A, L, A_factor_inv):
         return NOT_PD
     tril_inverse_into(L, N_X, A_factor_inv)
     if not finite_matrix(A_factor_inv):
+        return NON_FINITE
+    return OK
+
+
+@compiled()
+def information_inverse(A, A_inv, c):
+    """``A_inv = A^-1`` by :func:`sweep_inverse_into`: OK, NOT_PD (A is not positive
+    definite; detail 1) or NON_FINITE (the inverse overflowed; detail 0), the checks
+    :func:`step` makes of A's factor, where the factor itself is not needed."""
+    if not sweep_inverse_into(A, A_inv, c):
+        return NOT_PD
+    if not finite_matrix(A_inv):
         return NON_FINITE
     return OK
 
@@ -914,9 +946,9 @@ def multiplier_into(ws, F, lam, g, S_bar, G_is_M, xi, q):
                 v += xi
             FFt[i, j] = v
             FFt[j, i] = v
-    if not factor_into(FFt, n, L):
+    if not sweep_inverse_into(FFt, L, w):    # (F F^T + xi I)^-1 into L
         return False
-    solve_factor_into(L, rhs, w, lam_next)
+    matrix_vector(L, rhs, lam_next)
     return True
 
 
@@ -1263,9 +1295,8 @@ def step_into(ws, y, cfg):
     else:
         if q > 0 and not rows_R_inverse(ws, q):
             return NOT_PD, R_MATRIX, nan, nan, 0.0, False
-        if not factor_into(P, n, L):
+        if not sweep_inverse_into(P, ws.P_inv, ws.w):
             return NOT_PD, P_MATRIX, nan, nan, 0.0, False
-        invert_factor_into(L, n, L_inv, ws.P_inv)
         information_into(ws.P_inv, ws.H_k, ws.R_inv, q, HtRinv, A)
         # A's factor is made only where it is used. With S_bar = s I, Eq. 15 needs none,
         # and where a g > 0 is used, the factor of E = A - g S_bar proves A positive
@@ -1284,17 +1315,23 @@ def step_into(ws, y, cfg):
         g = eq15_policy(cfg.policy, feasible, prior_ok, gamma, gamma_max, cfg.margin)
         if g == STOP:
             if later:
-                status = information_factor(A, L, A_factor_inv)
+                status = information_inverse(A, PM_inv, ws.w)
                 if status != OK:
                     return status, INFORMATION_MATRIX * (status == NOT_PD), nan, nan, 0.0, False
             return EQ15_FAILED, 0, min_eig, gamma_max, gamma, False
-        if g > 0.0 and shifted_factor_exists(A, g, S_bar, E):
-            invert_factor_into(E, n, L_inv, PM_inv)                           # P_k M_k^-1
+        if g > 0.0:
+            for i in range(n):
+                for j in range(n):
+                    E[i, j] = A[i, j] - g * S_bar[i, j]
+        if g > 0.0 and sweep_inverse_into(E, PM_inv, ws.w):                  # P_k M_k^-1
+            pass
+        elif later:         # E = A where g = 0; A's verdict where E has no inverse
+            status = information_inverse(A, PM_inv, ws.w)
+            if status != OK:
+                return status, INFORMATION_MATRIX * (status == NOT_PD), nan, nan, 0.0, False
+            if g != 0.0:
+                return NOT_PD, EQ15_MATRIX, min_eig, gamma_max, g, feasible
         else:
-            if later:
-                status = information_factor(A, L, A_factor_inv)
-                if status != OK:
-                    return status, INFORMATION_MATRIX * (status == NOT_PD), nan, nan, 0.0, False
             if g != 0.0:
                 return NOT_PD, EQ15_MATRIX, min_eig, gamma_max, g, feasible
             spd_inverse_into(A_factor_inv, n, PM_inv)                         # E = A
