@@ -32,7 +32,10 @@ import importlib.util
 import sys
 import threading
 
-from numba.extending import overload, register_jitable
+from numba.core import cgutils, types
+from numba.core.imputils import impl_ret_borrowed
+from numba.extending import intrinsic, overload, register_jitable
+from numba.np.arrayobj import make_array, populate_array
 
 from ehf.core import recursion
 
@@ -83,6 +86,42 @@ def register(rec):
     # The twins.
     for fn, counts in rec.COMPILED:
         register_jitable(**dict(JITABLE, _nrt=counts))(fn)
+
+
+@intrinsic
+def _view2d(typingctx, buf, a, b):
+    """A C-contiguous (a, b) view of the leading ``a b`` entries of the contiguous 1-D ``buf``:
+    the array header only (``buf[:a * b].reshape((a, b))`` calls numba's C helper for a
+    general reshape, 14 ns against 1 here)."""
+    if not (isinstance(buf, types.Array) and buf.ndim == 1 and buf.layout == "C"):
+        return None
+    rettype = types.Array(buf.dtype, 2, "C")
+
+    def codegen(context, builder, signature, args):
+        src = make_array(signature.args[0])(context, builder, args[0])
+        out = make_array(rettype)(context, builder)
+        itemsize = context.get_constant(types.intp, context.get_abi_sizeof(
+            context.get_data_type(buf.dtype)))
+        rows = context.cast(builder, args[1], signature.args[1], types.intp)
+        cols = context.cast(builder, args[2], signature.args[2], types.intp)
+        populate_array(out, data=src.data, shape=cgutils.pack_array(builder, [rows, cols]),
+                       strides=cgutils.pack_array(builder, [builder.mul(cols, itemsize),
+                                                            itemsize]),
+                       itemsize=itemsize, meminfo=src.meminfo, parent=src.parent)
+        return impl_ret_borrowed(context, builder, rettype, out._getvalue())
+
+    return rettype(buf, a, b), codegen
+
+
+def view(fn):
+    """Compile ``fn(buf, a, b)``, whose Python body is ``buf[:a * b].reshape((a, b))``, as
+    :func:`_view2d` (the compiled UKF's products take such views of its flat buffers)."""
+    with _LOCK:
+        if fn not in _REGISTERED:
+            overload(fn, jit_options=dict(nogil=True))(lambda buf, a, b: (
+                lambda buf, a, b: _view2d(buf, a, b)))
+            _REGISTERED.add(fn)
+    return fn
 
 
 register(recursion)

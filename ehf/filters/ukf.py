@@ -55,12 +55,15 @@ Measurements
 
 Engines
 -------
-The same functions run in Python (``engine="numpy"``, the reference, any model, about 0.3
-ms per CBERS-2 step) or compiled with numba (``engine="numba"``, :func:`compiled_loop`,
-about 0.02 ms per step): the compiled loop runs the CBERS-2 model only (its generated f and
-h, the plain residual); other models and custom residuals use the numpy engine. Both
-engines factor by the same loops (:func:`cholesky`), so they agree to the last bit
-(``tests/test_ukf.py``).
+The reference (``engine="numpy"``, :func:`step`, any model, about 0.3 ms per CBERS-2 step)
+runs these functions in Python. The compiled engine (``engine="numba"``,
+:func:`compiled_loop`, :func:`run_compiled`; about 3.5 us per CBERS-2 step) runs models with
+generated code (CBERS-2 and declared models) with the plain residual; custom residuals use
+the numpy engine. Its step (:func:`_compiled_step`) is :func:`step` on buffers made once per
+record, with the same operations in the same order: the same factor loops
+(:func:`cholesky`), and every product formed by the same BLAS call as numpy's ``@``, so the
+two engines agree to the last bit (``tests/test_ukf.py``; the comment above
+:func:`_compiled_step` says why nothing less would do at ``alpha = 1e-3``).
 
 Results fit :class:`~ehf.core.recursion.RunResult`: ``x`` is ``x_post``, ``P_diag`` the diagonal of
 ``P_post``; the Eq. 15 columns are those of a Kalman filter (``eq15_min_eig = gamma_max =
@@ -439,7 +442,7 @@ def run(model, parameters, state, ys, f_args=None, h_args=None, q_scale=None, su
                              "declared models, ehf.models.declare) with the plain residual "
                              "only; use engine='numpy' for other models")
         return _run_compiled(model, parameters, weights, state, ys, f_args, h_args,
-                             (q_scale, substeps, gap_q, Q_gap), out, progress)
+                             (q_scale, substeps, gap_q, Q_gap), progress)
     if engine != "numpy":
         raise ValueError(f"engine must be 'numpy' or 'numba', got {engine!r}")
     now = [state]
@@ -463,91 +466,352 @@ def run(model, parameters, state, ys, f_args=None, h_args=None, q_scale=None, su
 
 
 # ----------------------------------------------------------------- the compiled engine
+#
+# The compiled step (_compiled_step) is step() written for the machine: the same operations
+# in the same order, on buffers made once per record (workspace), nothing allocated. Its
+# elementwise work (sigma points, differences, weights, symmetrising, the factors) is loops;
+# every product the reference forms with numpy's @ is formed by the same BLAS call, np.dot
+# into a buffer. That is this filter's own constraint, not a lack of loops: at alpha = 1e-3
+# the weights ~1e5 multiply the rounding of h(X_i), so the rounding of a product summed in
+# another order reaches the estimate: with _spread and _weighted_cov as loops, the engines
+# parted by 9e-9 deg after 3000 steps of the shipped record, where with the same calls they
+# agree to the last bit (tests/test_ukf.py).
 
-def _f_at(p, x, u, dt):
-    """The model's generated f (``_f``, bound by :func:`compiled_loop`) at ``x``, constants ``p``."""
-    out = np.empty(x.size)
-    _f(x, u, dt, p, out)                      # noqa: F821 -- bound by compiled_loop
-    return out
+#: The fields of the compiled step's :func:`workspace`, shapes in ``n`` (states), ``m``
+#: (measurements), ``p`` (the 2n + 1 sigma points) and ``1`` (p - 1). Those marked ``f``
+#: are flat: they hold a product whose shape follows the rows in use, as a contiguous
+#: (a, b) view of their leading entries (:func:`_mat`), which BLAS takes as numpy's own.
+UKF_WORKSPACE = (
+    # the state, the weights (Q, the gap's, the sub-step's) and the sigma weights
+    ("x", "n"), ("P", "nn"), ("Q", "nn"), ("Q_gap", "nn"), ("Qk", "nn"), ("R", "mm"),
+    ("Wm1", "1"), ("Wc", "p"), ("Wc1", "1"),
+    # sigma points: the symmetrised matrix and its factor, offsets, a point, h at the points
+    ("sym", "nn"), ("L", "nn"), ("dX", "pn"), ("pt", "n"), ("Z", "pm"), ("dZ", "pm"),
+    ("dy", "m"),
+    # the update: the spread of h, the innovation, its covariance and the gain
+    ("mu_z", "m"), ("innov", "m"), ("cs", "mm"),
+    ("E", "f:pm"), ("EW", "f:pm"), ("ET", "f:pm"), ("S", "f:mm"), ("S2", "f:mm"),
+    ("dXT", "f:n1"), ("E1W", "f:1m"), ("Pxz", "f:nm"), ("L_inv", "f:mm"), ("L_invT", "f:mm"),
+    ("S_inv", "f:mm"), ("K", "f:nm"), ("KS", "f:nm"), ("KT", "f:nm"), ("KSKT", "nn"),
+    ("Kv", "n"), ("x_post", "n"), ("P_post", "nn"),
+    # the prediction: f at the points, their spread, the next state
+    ("FX", "pn"), ("dF", "pn"), ("mu_f", "n"), ("E2", "pn"), ("E2W", "pn"), ("E2T", "np"),
+    ("Pn", "nn"), ("x_next", "n"), ("P_next", "nn"), ("y_res", "m"))
 
 
-def _h_at(p, x, s):
-    """The model's generated h (``_h`` and its size ``M``, bound by :func:`compiled_loop`)."""
-    out = np.empty(M)                         # noqa: F821
-    _h(x, s, p, out)                          # noqa: F821
-    return out
+def workspace(parameters, weights, state, Q_gap):
+    """The compiled step's buffers for a run (:data:`UKF_WORKSPACE`, the rows in use, the
+    rows the gate keeps, its memory and flags), made once per record: a one-element
+    structured array (as :func:`ehf.core.recursion.workspace`, which says why), loaded with
+    the state, the weights and the sigma weights."""
+    n, m = parameters.n, parameters.m
+    sizes = {"n": n, "m": m, "p": 2 * n + 1, "1": 2 * n}
+    fields = []
+    for name, spec in UKF_WORKSPACE:
+        flat = spec.startswith("f:")
+        shape = tuple(sizes[c] for c in spec.removeprefix("f:"))
+        fields.append((name, np.float64, (int(np.prod(shape)),) if flat else shape))
+    fields += [("rows", np.int64, (m,)), ("keep", np.int64, (m,)), ("memory", np.int64, (3, m)),
+               ("rejected", np.uint8, (m,))]
+    ws = np.zeros(1, dtype=np.dtype(fields, align=True))
+    w = ws[0]
+    for name, value in (("x", state.x), ("P", state.P), ("Q", parameters.Q), ("Q_gap", Q_gap),
+                        ("R", parameters.R), ("Wm1", weights.Wm[1:]), ("Wc", weights.Wc),
+                        ("Wc1", weights.Wc[1:])):
+        w[name] = value
+    return ws
 
 
-def _compiled_step(p, x, P, y, u, dt, s, sigma, Qk, R, gate):
-    """:func:`step` on arrays with the plain residual (what the compiled loop runs): the
-    same :func:`factor`, :func:`sigma_offsets`, :func:`update`, :func:`predict` in the same
-    order, with the model's generated f and h (:func:`_f_at`, :func:`_h_at`).
+def _mat(buf, a, b):
+    """The leading ``a b`` entries of the flat buffer ``buf`` as a C-contiguous (a, b) view
+    (compiled as a header only, :func:`ehf.core.kernel.view`)."""
+    return buf[:a * b].reshape((a, b))
 
-    ``p`` holds the model's constants, ``sigma`` the weights ``(Wm, Wc, c)`` (:class:`SigmaWeights`). Returns
-    ``(status, detail, x_next, P_next, x_post, P_post, y_res, rejected)``.
+
+def _factor_into(P, sym, L):
+    """:func:`factor` into buffers: ``L`` the factor of ``sym = (P + P^T) / 2`` by the same
+    loops as :func:`cholesky` (so the same bits); whether it exists."""
+    n = P.shape[0]
+    for i in range(n):
+        for j in range(n):
+            sym[i, j] = 0.5 * (P[i, j] + P[j, i])
+    return _cholesky_into(sym, n, L)
+
+
+def _cholesky_into(a, k, L):
+    """:func:`cholesky` of ``a[:k, :k]`` into ``L[:k, :k]``: the same operations in the same
+    order (a division by the pivot, not a product with its inverse)."""
+    for i in range(k):
+        for j in range(k):
+            L[i, j] = 0.0
+    for j in range(k):
+        d = a[j, j]
+        for t in range(j):
+            d -= L[j, t] * L[j, t]
+        if not d > 0.0:
+            return False
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, k):
+            v = a[i, j]
+            for t in range(j):
+                v -= L[i, t] * L[j, t]
+            L[i, j] = v / L[j, j]
+    return True
+
+
+def _tril_inverse_into(L, k, X, XT):
+    """:func:`tril_inverse` of ``L[:k, :k]`` into the (k, k) ``X`` (the same operations), and
+    its transpose into ``XT``."""
+    for i in range(k):
+        for j in range(k):
+            X[i, j] = 0.0
+    for j in range(k):
+        X[j, j] = 1.0 / L[j, j]
+        for i in range(j + 1, k):
+            v = 0.0
+            for t in range(j, i):
+                v -= L[i, t] * X[t, j]
+            X[i, j] = v / L[i, i]
+    _transpose_into(X, XT)
+
+
+def _offsets_into(L, c, dX, dXT):
+    """:func:`sigma_offsets` into ``dX`` (its row 0 stays zero), and ``dX[1:]^T`` into
+    ``dXT`` (n, 2n)."""
+    n = L.shape[0]
+    for j in range(n):
+        for a in range(n):
+            v = c * L[a, j]
+            dX[1 + j, a] = v
+            dX[1 + n + j, a] = -v
+            dXT[a, j] = v
+            dXT[a, n + j] = -v
+
+
+def _transpose_into(A, AT):
+    for i in range(A.shape[0]):
+        for j in range(A.shape[1]):
+            AT[j, i] = A[i, j]
+
+
+def _spread_into(dV, Wm1, mu, E, ET):
+    """:func:`_spread` into ``mu`` and ``E``: ``mu = Wm[1:] @ dV[1:]`` by the same BLAS call,
+    ``E = dV - mu`` (and its transpose into ``ET``)."""
+    np.dot(Wm1, dV[1:], mu)
+    for i in range(dV.shape[0]):
+        for a in range(dV.shape[1]):
+            v = dV[i, a] - mu[a]
+            E[i, a] = v
+            ET[a, i] = v
+
+
+def _weighted_cov_into(AT, B, W, WB, out):
+    """:func:`_weighted_cov` into ``out``: ``A^T diag(W) B`` as ``(A^T) @ (W B)``, given the
+    contiguous ``A^T`` (``AT``; ``W B`` is made in ``WB``), by the same BLAS call."""
+    for i in range(B.shape[0]):
+        for j in range(B.shape[1]):
+            WB[i, j] = W[i] * B[i, j]
+    np.dot(AT, WB, out)
+
+
+def _update_into(ws, q, gate):
+    """:func:`update` on the workspace, for the ``q`` rows present (``ws.rows``), from
+    ``ws.dX``, ``ws.dZ`` and ``ws.dy``: the same operations in the same order. Leaves
+    ``x_post``, ``P_post``, ``y_res`` and ``rejected`` in ``ws``; returns OK or NOT_PD (the
+    innovation covariance has no factor)."""
+    n = ws.x.shape[0]
+    npt = ws.dX.shape[0]
+    rows, innov, rejected, keep = ws.rows, ws.innov, ws.rejected, ws.keep
+    mu = ws.mu_z
+    np.dot(ws.Wm1, ws.dZ[1:], mu)            # _spread(dZ, Wm): its columns in use only
+    for a in range(q):
+        innov[a] = ws.dy[rows[a]] - mu[rows[a]]
+    E, ET = _mat(ws.E, npt, q), _mat(ws.ET, q, npt)
+    for i in range(npt):
+        for a in range(q):
+            v = ws.dZ[i, rows[a]] - mu[rows[a]]
+            E[i, a] = v
+            ET[a, i] = v
+    S, S2 = _mat(ws.S, q, q), _mat(ws.S2, q, q)
+    _weighted_cov_into(ET, E, ws.Wc, _mat(ws.EW, npt, q), S2)
+    for a in range(q):
+        for b in range(q):
+            S2[a, b] += ws.R[rows[a], rows[b]]
+    for a in range(q):
+        for b in range(q):
+            S[a, b] = 0.5 * (S2[a, b] + S2[b, a])
+    if gate < np.inf:
+        k = 0
+        for a in range(q):
+            if recursion.gate_rejects(innov[a], S[a, a], gate):
+                rejected[rows[a]] = True
+            else:
+                keep[k] = a
+                k += 1
+        if k < q:                            # rows, innov, E, S = their kept rows
+            Ek, Sk = _mat(ws.EW, npt, k), _mat(ws.S2, k, k)
+            for i in range(npt):
+                for t in range(k):
+                    Ek[i, t] = E[i, keep[t]]
+            for t in range(k):
+                for u in range(k):
+                    Sk[t, u] = S[keep[t], keep[u]]
+            for t in range(k):
+                rows[t] = rows[keep[t]]
+                innov[t] = innov[keep[t]]
+            q = k
+            E, S = _mat(ws.E, npt, q), _mat(ws.S, q, q)
+            for i in range(npt):
+                for t in range(q):
+                    E[i, t] = Ek[i, t]
+            for t in range(q):
+                for u in range(q):
+                    S[t, u] = Sk[t, u]
+    if q == 0:
+        return OK
+    Pxz = _mat(ws.Pxz, n, q)
+    _weighted_cov_into(_mat(ws.dXT, n, npt - 1), E[1:], ws.Wc1, _mat(ws.E1W, npt - 1, q), Pxz)
+    if not _cholesky_into(S, q, ws.cs):
+        return NOT_PD
+    L_inv, L_invT, S_inv = _mat(ws.L_inv, q, q), _mat(ws.L_invT, q, q), _mat(ws.S_inv, q, q)
+    _tril_inverse_into(ws.cs, q, L_inv, L_invT)
+    np.dot(L_invT, L_inv, S_inv)
+    K, KS, KT = _mat(ws.K, n, q), _mat(ws.KS, n, q), _mat(ws.KT, q, n)
+    np.dot(Pxz, S_inv, K)
+    np.dot(K, innov[:q], ws.Kv)
+    for i in range(n):
+        ws.x_post[i] = ws.x[i] + ws.Kv[i]
+    np.dot(K, S, KS)
+    _transpose_into(K, KT)
+    np.dot(KS, KT, ws.KSKT)
+    for i in range(n):
+        for j in range(n):
+            ws.sym[i, j] = ws.P[i, j] - ws.KSKT[i, j]
+    for i in range(n):
+        for j in range(n):
+            ws.P_post[i, j] = 0.5 * (ws.sym[i, j] + ws.sym[j, i])
+    for a in range(q):
+        ws.y_res[rows[a]] = innov[a]
+    return OK
+
+
+def _predict_into(ws):
+    """:func:`predict` on the workspace, from f at the sigma points (``ws.FX``): the same
+    operations in the same order, into ``x_next`` and ``P_next``."""
+    npt, n = ws.FX.shape
+    FX, dF = ws.FX, ws.dF
+    for i in range(npt):
+        for a in range(n):
+            dF[i, a] = FX[i, a] - FX[0, a]
+    _spread_into(dF, ws.Wm1, ws.mu_f, ws.E2, ws.E2T)
+    for a in range(n):
+        ws.x_next[a] = FX[0, a] + ws.mu_f[a]
+    _weighted_cov_into(ws.E2T, ws.E2, ws.Wc, ws.E2W, ws.Pn)
+    for i in range(n):
+        for j in range(n):
+            ws.sym[i, j] = ws.Pn[i, j] + ws.Qk[i, j]
+    for i in range(n):
+        for j in range(n):
+            ws.P_next[i, j] = 0.5 * (ws.sym[i, j] + ws.sym[j, i])
+
+
+def _finite_into(ws):
+    """:func:`finite` of the step's results in the workspace."""
+    n = ws.x.shape[0]
+    ok = True
+    for i in range(n):
+        ok &= abs(ws.x_next[i]) < np.inf and abs(ws.x_post[i]) < np.inf
+        for j in range(n):
+            ok &= abs(ws.P_next[i, j]) < np.inf and abs(ws.P_post[i, j]) < np.inf
+    return ok
+
+
+def _compiled_step(p, ws, y, u, dt, s, gate, c):
+    """:func:`step` on the workspace ``ws`` (:func:`workspace`) with the plain residual and
+    the model's generated f and h (``_f``, ``_h``, bound by :func:`compiled_loop`): the same
+    operations in the same order (:func:`factor`, :func:`sigma_offsets`, :func:`update`,
+    :func:`predict`, :func:`finite`), nothing allocated. ``p`` holds the model's
+    constants, ``c`` the scale of the sigma points. Returns ``(status, detail)``; leaves
+    ``x_next``, ``P_next``, ``x_post``, ``P_post``, ``y_res`` and ``rejected`` in ``ws``.
     """
-    Wm, Wc, c = sigma
-    n, m = x.size, y.size
-    rows = recursion.available_rows(y)
-    x_post, P_post = x.copy(), P.copy()
-    y_res = np.full(m, np.nan)
-    rejected = np.zeros(m, dtype=np.bool_)
-    if rows.size > 0:
-        L, ok = factor(P)
-        if not ok:
-            return NOT_PD, P_MATRIX, x, P, x, P, y_res, rejected
-        dX = sigma_offsets(L, c)
-        Z = np.empty((dX.shape[0], m))
-        for i in range(dX.shape[0]):
-            Z[i] = _h_at(p, x + dX[i], s)
-        dZ = np.zeros_like(Z)
-        for i in range(1, Z.shape[0]):
-            dZ[i] = plain_residual(Z[i], Z[0])
-        dy = plain_residual(y, Z[0])
-        status, x_post, P_post, y_res, rejected = update(x, P, y, rows, dX, dZ, dy, Wm, Wc,
-                                                         R, gate)
-        if status != OK:
-            return status, INNOVATION_MATRIX, x, P, x, P, y_res, rejected
-    L, ok = factor(P_post)
-    if not ok:
-        return NOT_PD, POSTERIOR_MATRIX, x, P, x, P, y_res, rejected
-    dX = sigma_offsets(L, c)
-    FX = np.empty((dX.shape[0], n))
-    for i in range(dX.shape[0]):
-        FX[i] = _f_at(p, x_post + dX[i], u, dt)
-    x_next, P_next = predict(FX, Wm, Wc, Qk)
-    status = OK if finite(x_next, P_next, x_post, P_post) else NON_FINITE
-    return status, 0, x_next, P_next, x_post, P_post, y_res, rejected
+    n, m = N_X, N_Y                          # noqa: F821 -- bound by compiled_loop
+    npt = 2 * n + 1
+    x, P, rows = ws.x, ws.P, ws.rows
+    q = 0
+    for r in range(m):
+        ws.rejected[r] = False
+        ws.y_res[r] = np.nan
+        if not np.isnan(y[r]):
+            rows[q] = r
+            q += 1
+    for i in range(n):
+        ws.x_post[i] = x[i]
+        for j in range(n):
+            ws.P_post[i, j] = P[i, j]
+    if q > 0:
+        if not _factor_into(P, ws.sym, ws.L):
+            return NOT_PD, P_MATRIX
+        _offsets_into(ws.L, c, ws.dX, _mat(ws.dXT, n, npt - 1))
+        for i in range(npt):
+            for a in range(n):
+                ws.pt[a] = x[a] + ws.dX[i, a]
+            _h(ws.pt, s, p, ws.Z[i])         # noqa: F821
+        for i in range(1, npt):
+            for a in range(m):
+                ws.dZ[i, a] = ws.Z[i, a] - ws.Z[0, a]
+        for a in range(m):
+            ws.dy[a] = y[a] - ws.Z[0, a]
+        if _update_into(ws, q, gate) != OK:
+            return NOT_PD, INNOVATION_MATRIX
+    if not _factor_into(ws.P_post, ws.sym, ws.L):
+        return NOT_PD, POSTERIOR_MATRIX
+    _offsets_into(ws.L, c, ws.dX, _mat(ws.dXT, n, npt - 1))
+    for i in range(npt):
+        for a in range(n):
+            ws.pt[a] = ws.x_post[a] + ws.dX[i, a]
+        _f(ws.pt, u, dt, p, ws.FX[i])        # noqa: F821
+    _predict_into(ws)
+    return (OK if _finite_into(ws) else NON_FINITE), 0
 
 
-def _loop(p, inp, W, gate, sigma, x, P, memory, out, info):
-    """The record loop of :func:`run`: :func:`_compiled_step` at every
-    (sub-)step of the record ``inp`` (:data:`ehf.filters.fast.Inputs`) with the weights ``W``
-    (:data:`ehf.filters.fast.Weights`), writing ``out`` (:data:`ehf.filters.fast.Outputs`); stops at a
-    failure with ``info = (status, step, detail)``. ``x, P`` and the gate's lock-out count
-    ``memory`` are advanced in place (:func:`ehf.core.recursion.recover_from_lockout`)."""
-    nothing = np.full(inp.Y.shape[1], np.nan)
+def _loop(p, inp, WS, gate, c, nothing, out, info):
+    """The record loop of :func:`run`: :func:`_compiled_step` at every (sub-)step of the
+    record ``inp`` (:data:`ehf.filters.fast.Inputs`) on the run's :func:`workspace` ``WS``
+    (which holds the state, advanced in place, the weights and the gate's lock-out count,
+    :func:`ehf.core.recursion.recover_from_lockout`), writing ``out``
+    (:data:`ehf.filters.fast.Outputs`); stops at a failure with ``info = (status, step,
+    detail)``."""
+    ws = WS[0]
+    n = ws.x.shape[0]
+    m = ws.y_res.shape[0]
     for j in range(inp.Y.shape[0]):
         for i in range(inp.NSUB[j]):
-            Qk = inp.QS[j] * W.Q + recursion.gap_weight(i, inp.GQ[j], W.Q_gap)
+            w = (2 * i + 1) * inp.GQ[j]      # recursion.gap_weight(i, GQ_j, Q_gap)
+            for a in range(n):
+                for b in range(n):
+                    ws.Qk[a, b] = inp.QS[j] * ws.Q[a, b] + w * ws.Q_gap[a, b]
             y = inp.Y[j] if i == 0 else nothing
             if i == 0:
-                out.x_prior[j] = x
-            status, detail, x_n, P_n, x_post, P_post, y_res, rejected = _compiled_step(
-                p, x, P, y, inp.U[j], inp.DT[j], inp.S[j], sigma, Qk, W.R, gate)
+                for a in range(n):
+                    out.x_prior[j, a] = ws.x[a]
+            status, detail = _compiled_step(p, ws, y, inp.U[j], inp.DT[j], inp.S[j], gate, c)
             if status != OK:
                 info[0], info[1], info[2] = status, j, detail
                 return
             if i == 0:
-                out.x[j] = x_post
-                for a in range(x.size):
-                    out.P_diag[j, a] = P_post[a, a]
-                out.innovation[j] = y_res
-                out.rejected[j] = rejected
-            x[:] = x_n
-            P[:] = P_n
+                for a in range(n):
+                    out.x[j, a] = ws.x_post[a]
+                    out.P_diag[j, a] = ws.P_post[a, a]
+                for a in range(m):
+                    out.innovation[j, a] = ws.y_res[a]
+                    out.rejected[j, a] = ws.rejected[a] != 0
+            for a in range(n):
+                ws.x[a] = ws.x_next[a]
+                for b in range(n):
+                    ws.P[a, b] = ws.P_next[a, b]
             if i == 0:
-                out.widened[j] = recursion.recover_from_lockout(P, memory, y, rejected)
+                out.widened[j] = recursion.recover_from_lockout(ws.P, ws.memory, y,
+                                                                ws.rejected)
     info[0], info[1] = OK, inp.Y.shape[0]
 
 
@@ -556,8 +820,7 @@ _LOCK = threading.Lock()
 
 
 def compiled_loop(model):
-    """:func:`_loop` compiled with numba for ``model`` (the same functions; built once per
-    process and model).
+    """:func:`_loop` compiled with numba for ``model`` (built once per process and model).
 
     The model's generated f and h are bound into the same code as
     :func:`ehf.filters.fast.compiled_loop` binds them, because functions passed as
@@ -573,8 +836,9 @@ def compiled_loop(model):
     return _COMPILED[key]
 
 
-_JITABLE = (plain_residual, cholesky, tril_inverse, factor, sigma_offsets, _block, _columns,
-            _spread, _weighted_cov, update, predict, finite)
+_JITABLE = (_factor_into, _cholesky_into, _tril_inverse_into, _offsets_into,
+            _transpose_into, _spread_into, _weighted_cov_into, _update_into, _predict_into,
+            _finite_into)
 
 
 def _compile(model):
@@ -586,49 +850,86 @@ def _compile(model):
     g = model.generated
     for fn in (g.f, g.h):
         kernel.jitable(fn)               # as ehf.filters.fast binds them: fills its buffer
+    kernel.view(_mat)
     for fn in _JITABLE:
-        kernel.jitable(fn, nogil=True)
-    bound = {"_f": g.f, "_h": g.h, "M": model.m}
+        kernel.jitable(fn, nogil=True)   # with reference counting: np.dot returns its out
     tag = g.DIGEST
-    f_at = kernel.jitable(fast.rebind(_f_at, bound, tag), nogil=True)
-    h_at = kernel.jitable(fast.rebind(_h_at, bound, tag), nogil=True)
-    step_ = kernel.jitable(fast.rebind(_compiled_step, {"_f_at": f_at, "_h_at": h_at}, tag),
-                           nogil=True)
+    step_ = kernel.jitable(fast.rebind(_compiled_step, {"_f": g.f, "_h": g.h, "N_X": model.n,
+                                                        "N_Y": model.m}, tag), nogil=True)
     return fast.cached_njit(fast.rebind(_loop, {"_compiled_step": step_}, tag), "ukf",
                             (g, recursion, sys.modules[__name__]))
 
 
-def _run_compiled(model, parameters, weights, state, ys, f_args, h_args, plan, out, progress):
-    """The ``engine="numba"`` branch of :func:`run`; ``plan`` is
-    :func:`ehf.core.recursion.step_plan`'s ``(q_scale, substeps, gap_q, Q_gap)``."""
-    q_scale, substeps, gap_q, Q_gap = plan
-    from ehf.filters import fast
-    N = ys.shape[0]
+def run_compiled(model, parameters, state, Y, U, S, DT, q_scale=None, substeps=None,
+                 gap_q=None, Q_gap=None, progress=None, *, alpha=ALPHA, beta=BETA,
+                 kappa=KAPPA):
+    """:func:`run` on the compiled engine, from a record's arrays as
+    :func:`ehf.filters.fast.run` takes them: ``Y`` (N, m), the inputs ``U`` and ``DT`` of f
+    (``f_args = (u_k, dt_k)``), the signals ``S`` of h (``h_args = (s_k,)``), and the step
+    plan. The same checks as :func:`run`, made on the arrays at once. Returns
+    ``(RunResult, final State)``."""
+    weights = SigmaWeights(parameters.n if isinstance(parameters, Parameters) else 1,
+                           alpha, beta, kappa)
+    _check_parameters(parameters, weights)
+    state.check(parameters)
+    if getattr(model, "generated", None) is None:
+        raise ValueError("the compiled UKF runs models with generated code (CBERS-2 and "
+                         "declared models, ehf.models.declare) with the plain residual "
+                         "only; use engine='numpy' for other models")
     n_u, n_s = len(model.inputs), len(model.signals)
+    Y = np.asarray(Y, dtype=float)
+    if Y.ndim != 2 or Y.shape[1] != parameters.m:
+        raise ValueError(f"ys must have shape (N, {parameters.m}), got {Y.shape}")
+    N = Y.shape[0]
     try:
-        U = np.array([np.asarray(a[0], dtype=float) for a in f_args]).reshape(N, n_u)
-        DT = np.array([float(a[1]) for a in f_args]).reshape(N)
-        S = np.array([np.asarray(a[0], dtype=float) for a in h_args]).reshape(N, n_s)
-    except (TypeError, ValueError, IndexError) as exc:
+        U = np.ascontiguousarray(U, dtype=float).reshape(N, n_u)
+        DT = np.ascontiguousarray(DT, dtype=float).reshape(N)
+        S = np.ascontiguousarray(S, dtype=float).reshape(N, n_s)
+    except (TypeError, ValueError) as exc:
         raise ValueError("the compiled UKF needs f_args = [(u_k, dt_k), ...] and h_args = "
                          f"[(s_k,), ...] of the model's sizes: {exc}") from None
+    for name, bad in (("f_args", ~(np.isfinite(U).all(axis=1) & np.isfinite(DT))),
+                      ("h_args", ~np.isfinite(S).all(axis=1))):
+        if bad.any():
+            k = int(np.argmax(bad))
+            args = (U[k], DT[k]) if name == "f_args" else (S[k],)
+            raise ValueError(f"{name}[{k}] has non-finite entries: {args}")
+    q_scale, substeps, gap_q, Q_gap = recursion.step_plan(q_scale, substeps, N, gap_q, Q_gap,
+                                                          parameters.n)
+    from ehf.filters import fast
+    out = RunResult.kalman(N, parameters.n, parameters.m)
     loop = compiled_loop(model)
-    x, P = np.array(state.x, dtype=float), np.array(state.P, dtype=float)
-    memory = recursion.gate_memory(parameters.m)
+    ws = workspace(parameters, weights, state, Q_gap)
     info = np.zeros(3, dtype=np.int64)
-    W = fast.weights(parameters, Q_gap)
-    sigma = (weights.Wm, weights.Wc, weights.c)
+    nothing = np.full(parameters.m, np.nan)
+    Y = np.ascontiguousarray(Y)
 
     for sl in record_loop.chunks(N, progress, substeps):
-        loop(model.p, fast.Inputs(ys[sl], U[sl], S[sl], DT[sl], q_scale[sl], substeps[sl],
-                                  gap_q[sl]), W, float(parameters.gate), sigma, x, P, memory,
+        loop(model.p, fast.Inputs(Y[sl], U[sl], S[sl], DT[sl], q_scale[sl], substeps[sl],
+                                  gap_q[sl]), ws, float(parameters.gate), weights.c, nothing,
              fast.Outputs(*(getattr(out, f)[sl] for f in fast.Outputs._fields)), info)
         if info[0] != OK:
             k = state.k + sl.start + int(info[1])
             record_loop.raise_with_partial(lambda: _raise(int(info[0]), int(info[2]), k), out,
                                            k - state.k)
-    return out, State(x=x, P=P, Pbar=state.Pbar, lam=state.lam, k=state.k + N)
+    w = ws[0]
+    return out, State(x=w["x"].copy(), P=w["P"].copy(), Pbar=state.Pbar, lam=state.lam,
+                      k=state.k + N)
 
+
+def _run_compiled(model, parameters, weights, state, ys, f_args, h_args, plan, progress):
+    """The ``engine="numba"`` branch of :func:`run`: the per-step arguments as arrays, for
+    :func:`run_compiled`."""
+    N = ys.shape[0]
+    try:
+        U = np.array([np.asarray(a[0], dtype=float) for a in f_args]).reshape(N, -1)
+        DT = np.array([float(a[1]) for a in f_args]).reshape(N)
+        S = np.array([np.asarray(a[0], dtype=float) for a in h_args]).reshape(N, -1)
+    except (TypeError, ValueError, IndexError) as exc:
+        raise ValueError("the compiled UKF needs f_args = [(u_k, dt_k), ...] and h_args = "
+                         f"[(s_k,), ...] of the model's sizes: {exc}") from None
+    return run_compiled(model, parameters, state, ys, U, S, DT, *plan, progress,
+                        alpha=weights.alpha, beta=weights.beta, kappa=weights.kappa)
 
 
 class UKF(recursion.HoldsState):

@@ -155,6 +155,9 @@ def runner(a, filter="soehf", options=Options(), engine=ENGINE):
     if engine == "numba" and family == "extended":
         from ehf.filters import fast
         return partial(fast.run, model, parameters, state, a.y, a.u, a.s, a.dt, *plan)
+    if engine == "numba" and family == "unscented":     # the arrays, not a tuple per step
+        from ehf.filters import ukf
+        return partial(ukf.run_compiled, model, parameters, state, a.y, a.u, a.s, a.dt, *plan)
     run = reference.run
     if family == "unscented":
         from ehf.filters import ukf
