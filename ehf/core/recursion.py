@@ -456,7 +456,7 @@ def trace_terms_into(hessians, entries, count, Pbar, out):
     """``out[i] = tr[hessians[i] Pbar]`` for every component i: the second-order terms of
     Eq. 11 (:func:`trace_terms`), summed over the entries ``(i, j, k)`` of
     ``entries[:count]`` only, the structural non-zeros of the Hessians (those the model's
-    generated code writes, :func:`ehf.models.codegen.written_entries`; every entry where
+    generated code writes, :func:`ehf.filters.fast.written_entries`; every entry where
     nothing is known, :func:`workspace`). CBERS-2's Hessians have 29 of their 360."""
     for i in range(out.shape[0]):
         out[i] = 0.0
@@ -1188,7 +1188,7 @@ def workspace(n=None, m=None, fH_entries=None, hH_entries=None):
     One record, not an argument per buffer: compiled code passes it as one pointer, where
     a tuple of some 40 arrays was some 300 words copied at every call, and its fields'
     shapes are known when the step is compiled. ``fH_entries`` and ``hH_entries`` are the
-    Hessians' structural non-zeros ``(i, j, k)`` (:func:`ehf.models.codegen.written_entries`;
+    Hessians' structural non-zeros ``(i, j, k)`` (:func:`ehf.filters.fast.written_entries`;
     default every entry). The caller loads the state, the weights and
     ``carried_finite`` (:func:`load`).
     """

@@ -23,11 +23,14 @@ The directories of other sources left beside it are removed once unused for
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import hashlib
+import inspect
 import os
 import re
 import sys
+import textwrap
 import threading
 import time
 from collections import namedtuple
@@ -404,14 +407,12 @@ _ENTRIES = {}
 
 def hessian_entries(model):
     """The structural non-zeros ``(i, j, k)`` of the model's Hessians of f and h, as its
-    generated code writes them (:func:`ehf.models.codegen.written_entries`): the entries
+    generated code writes them (:func:`written_entries`): the entries
     the compiled step's second-order terms sum over."""
-    from ehf.models import codegen
-
     g = model.generated
     if g.DIGEST not in _ENTRIES:
-        _ENTRIES[g.DIGEST] = (codegen.written_entries(g.f_hessians),
-                              codegen.written_entries(g.h_hessians))
+        _ENTRIES[g.DIGEST] = (written_entries(g.f_hessians),
+                              written_entries(g.h_hessians))
     return _ENTRIES[g.DIGEST]
 
 
@@ -455,3 +456,26 @@ def disturbances(model, truth, Y, U, S, DT):
     residual_loop(model)(model.p, X, Y, U, S, DT, w, v, np.empty(X.shape[1]),
                          np.empty(Y.shape[1]))
     return w, v
+
+
+def written_entries(fn):
+    """The indices a generated function (:func:`ehf.models.codegen.function_source`) writes
+    into ``out``, sorted: the structural non-zeros of its result, every other entry being
+    zero wherever it is evaluated. Read from its source, so nothing is evaluated (and
+    sympy, which the code generator needs, is never imported at run time).
+
+    The compiled engine sums the second-order terms of Eq. 11 over these entries of the
+    Hessians only (:func:`ehf.core.recursion.trace_terms_into`).
+    """
+    tree = ast.parse(textwrap.dedent(inspect.getsource(fn)))
+    out = []
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Assign):
+            continue
+        for target in node.targets:
+            if (isinstance(target, ast.Subscript) and isinstance(target.value, ast.Name)
+                    and target.value.id == "out"):
+                index = target.slice
+                items = index.elts if isinstance(index, ast.Tuple) else [index]
+                out.append(tuple(ast.literal_eval(i) for i in items))
+    return sorted(out)

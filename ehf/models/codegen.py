@@ -56,29 +56,3 @@ def unpack(names, array):
     if not names:
         return []
     return [f"{', '.join(names)} = {', '.join(f'{array}[{i}]' for i in range(len(names)))}"]
-
-
-def written_entries(fn):
-    """The indices a generated function (:func:`function_source`) writes into ``out``,
-    sorted: the structural non-zeros of its result, every other entry being zero wherever
-    it is evaluated. Read from its source, so nothing is evaluated.
-
-    The compiled engine sums the second-order terms of Eq. 11 over these entries of the
-    Hessians only (:func:`ehf.core.recursion.trace_terms_into`).
-    """
-    import ast
-    import inspect
-    import textwrap
-
-    tree = ast.parse(textwrap.dedent(inspect.getsource(fn)))
-    out = []
-    for node in ast.walk(tree):
-        if not isinstance(node, ast.Assign):
-            continue
-        for target in node.targets:
-            if (isinstance(target, ast.Subscript) and isinstance(target.value, ast.Name)
-                    and target.value.id == "out"):
-                index = target.slice
-                items = index.elts if isinstance(index, ast.Tuple) else [index]
-                out.append(tuple(ast.literal_eval(i) for i in items))
-    return sorted(out)
