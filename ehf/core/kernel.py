@@ -3,22 +3,28 @@ to numba.
 
 :mod:`ehf.core.recursion` states Eqs. 10-15 in numpy, and beside each statement its compiled
 twin (marked :func:`ehf.core.recursion.compiled`, named ``<statement>_into`` where the names
-would clash): the same equation as loops into buffers made once per record
-(:func:`ehf.core.recursion.workspace`). Compiled as it stands, the numpy form allocates a
-small array for nearly every product and hands each ``@`` to BLAS, whose call costs more
-than a 6x6 product: about 5 us per EKF step here. ``tests/test_twins.py`` holds each twin
-equal to its statement on random inputs, ``tests/test_kernel.py`` whole steps
-(:func:`ehf.core.recursion.step_into` against :func:`ehf.core.recursion.step`), and
-``tests/test_fast.py`` whole runs. Some things are computed another way, to the same
-values (to rounding):
+would clash): the same equation as loops into buffers made once per record, all in one
+record (:func:`ehf.core.recursion.workspace`, passed as one pointer). Compiled as it
+stands, the numpy form allocates a small array for nearly every product and hands each
+``@`` to BLAS, whose call costs more than a 6x6 product: about 5 us per EKF step here.
+``tests/test_twins.py`` holds each twin equal to its statement on random inputs,
+``tests/test_kernel.py`` whole steps (:func:`ehf.core.recursion.step_into` against
+:func:`ehf.core.recursion.step`), and ``tests/test_fast.py`` whole runs. Some things are
+computed another way, to the same values (to rounding):
 
 * Eq. 15's smallest eigenvalue, which :func:`ehf.core.recursion.smallest_eigenvalue` finds
   without solving an eigenvalue problem (LAPACK's call through numba costs more than the
   rest of the step);
-* the EKF's ``P M^-1`` and ``K`` (gamma = 0), by the matrix inversion lemma
-  (:func:`ehf.core.recursion.covariance_form`): one q x q factor instead of two 6 x 6 ones;
+* the EKF's ``K y~`` and ``P M^-1`` (gamma = 0), by the matrix inversion lemma
+  (:func:`ehf.core.recursion.covariance_form`): one q x q factor instead of two 6 x 6 ones,
+  and substitutions instead of its inverse; its test of P by the pivots of ``L D L^T``
+  (:func:`ehf.core.recursion.positive_definite`), the factor being unused;
+* the H-infinity rungs' inverses of P, of Eq. 15's matrix, of A and of Eq. 13's matrix by
+  symmetric sweeps (:func:`ehf.core.recursion.sweep_inverse_into`), whose pivots give the
+  factor's verdict too;
 * Eq. 13's ``M_k lam_k`` from products with vectors (:func:`ehf.core.recursion.multiplier_into`),
-  never forming ``M_k``;
+  never forming ``M_k``; Eq. 11's second-order terms over the Hessians' structural
+  non-zeros only (:func:`ehf.core.recursion.trace_terms_into`);
 * the H-infinity rungs factor ``A_k`` only where the factor is used or a failure must be
   named (:func:`ehf.core.recursion.step_into`).
 
