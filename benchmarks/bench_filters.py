@@ -9,7 +9,9 @@ checked to agree numerically before anything is timed. Figures are medians of
 repeated whole-record runs; ratios are against FilterPy measured in the same run, so
 they carry over between machines better than the absolute times do. Nothing here is
 part of the test suite (timing assertions in tests are flaky); the script prints the
-targets of issue 5 with the measured value and whether it is met.
+targets of issue 5 with the measured value and whether it is met. The compiled step
+against a hand-written floor, and the UKF against the EKF (issue 24, items 3 and 4):
+``benchmarks/bench_floor.py``.
 """
 
 from __future__ import annotations
