@@ -218,7 +218,8 @@ def machine():
         pass
     load = ", load %.2f %.2f %.2f" % os.getloadavg() if hasattr(os, "getloadavg") else ""
     return (f"{platform.system()} {platform.machine()}, {cpu}, {os.cpu_count()} cores{load}; "
-            f"python {platform.python_version()}, numpy {np.__version__}, numba {numba.__version__}")
+            f"python {platform.python_version()}, numpy {np.__version__}, "
+            f"numba {numba.__version__}")
 
 
 FILTERS = ("EKF", "SOEHF", "UKF")

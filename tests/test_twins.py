@@ -213,7 +213,6 @@ def test_equation_twins(kn, n, m):
         Q = np.diag(10 ** rng.uniform(-6, -4, n))
         y_res, fx = 0.01 * rng.normal(size=m), rng.normal(size=n)
         fH = rng.normal(size=(n, n, n)) * 1e-3
-        hess = 0.5 * (fH[0] + fH[0].T)
         R_inv = np.linalg.inv(R)
         P_inv = np.linalg.inv(P)
         # the second-order terms of Eq. 11: over every entry, and over the structural
@@ -314,10 +313,11 @@ def test_measurement_rows_twin(kn):
 
 
 #: The twins the tests above hold equal to their statements (step_into: tests/test_kernel.py).
-TESTED = {"factor_into", "positive_definite", "sweep_inverse_into", "tril_inverse_into", "spd_inverse_into", "trace_terms_into",
-          "select_rows", "information_into", "covariance_form", "eq15_check_into",
-          "predicted_state_into", "predicted_matrix_into", "multiplier_into",
-          "quadratic_error_into", "shifted_factor_exists", "substep_Q", "step_into"}
+TESTED = {"factor_into", "positive_definite", "sweep_inverse_into", "tril_inverse_into",
+          "spd_inverse_into", "trace_terms_into", "select_rows", "information_into",
+          "covariance_form", "eq15_check_into", "predicted_state_into", "predicted_matrix_into",
+          "multiplier_into", "quadratic_error_into", "shifted_factor_exists", "substep_Q",
+          "step_into"}
 
 
 def test_every_twin_is_tested_and_stands_beside_its_statement():

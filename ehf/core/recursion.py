@@ -52,7 +52,6 @@ unchecked input.
 from __future__ import annotations
 
 import functools
-from collections import namedtuple
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -1281,8 +1280,8 @@ def step_into(ws, y, cfg):
     nan = np.nan
     hinf, second, gamma, s_scalar = cfg.hinf, cfg.second, cfg.gamma, cfg.s_scalar
     F, P, S_bar = ws.F, ws.P, ws.S_bar
-    L, L_inv, A, A_factor_inv, E, PM_inv, HtRinv = (ws.L, ws.L_inv, ws.A, ws.A_factor_inv,
-                                                    ws.E, ws.PM_inv, ws.HtRinv)
+    L, A, A_factor_inv, E, PM_inv, HtRinv = (ws.L, ws.A, ws.A_factor_inv, ws.E, ws.PM_inv,
+                                             ws.HtRinv)
     kalman_gain = not hinf or cfg.posterior
     q = select_rows(ws, y, second, cfg.gate, kalman_gain)
     if not hinf:                                                               # the EKF

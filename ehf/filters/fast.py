@@ -38,7 +38,6 @@ from pathlib import Path
 
 import numpy as np
 import numba
-from numba.extending import register_jitable
 
 from ehf.core import cache, kernel, loop, recursion  # kernel: hands recursion's twins to numba
 from ehf.core.loop import rebind
