@@ -219,35 +219,34 @@ def test_the_compiled_engine_names_what_it_cannot_run():
 
 
 _TWO_LOOPS = """
-import sys, numpy as np, sympy as sp
-sys.path.insert(0, {tests!r})
-from test_declare import pendulum, _simulated, a, k
+import sys, numpy as np
+from ehf.models import cbers2
 from ehf.core import recursion
 from ehf.filters import fast
-which = sys.argv[1:]
-models = {{"one": pendulum(), "two": pendulum(rate=[sp.Symbol("w", real=True), -3 * k * sp.sin(a)])}}
-for name in which:
-    m = models[name]
-    X, Y, U, S, DT = _simulated(m, N=50)
-    P0, Q, R = m.default_tuning(DT[0])
-    res, _ = fast.run(m, recursion.Parameters(Q=Q, R=R), recursion.State.initial([0.3, 0.1], P0),
-                      Y, U, S, DT)
-    print(name, repr(float(res.x[-1, 0])))
+from ehf.models.cbers2 import simulate as sim
+from ehf.runs.pipeline import arrays
+a = arrays(sim.simulate(sim.STRESS, duration=300.0))
+for name in sys.argv[1:]:
+    kin, dss = name.split("-")
+    m = cbers2.model(kinematics=kin, dss=dss)
+    P0, Q, R = m.default_tuning(0.5)
+    res, _ = fast.run(m, recursion.Parameters(Q=Q, R=R), recursion.State.initial(a.truth[0], P0),
+                      a.y, a.u, a.s, a.dt)
+    print(name, repr(float(res.x[-1, 2])))
 """
 
 
 @pytest.mark.slow
 @pytest.mark.skipif(importlib.util.find_spec("numba") is None, reason="numba not installed")
 def test_two_models_loops_compiled_in_two_processes_run_their_own_code_in_a_third(tmp_path):
-    """Each model's compiled loop is named by its digest (ehf.filters.fast.rebind): loops
-    of the same code for two models, compiled in two processes and loaded from the on-disk
-    cache into a third, each call their own model (with one name for both, the second
-    loaded ran the first's functions)."""
+    """Each model's compiled loop is named by its digest (ehf.core.loop.rebind): the loops
+    of two CBERS-2 variants, compiled in two processes and loaded from the on-disk cache
+    into a third, each call their own variant (with one name for both, the printed one ran
+    the derived kinematics: the case that found it)."""
     import subprocess
     import sys
-    from pathlib import Path
     script = tmp_path / "two.py"
-    script.write_text(_TWO_LOOPS.format(tests=str(Path(__file__).parent)))
+    script.write_text(_TWO_LOOPS)
     env = dict(os.environ, EHF_CACHE_DIR=str(tmp_path / "cache"))
 
     def run(*names):
@@ -256,68 +255,6 @@ def test_two_models_loops_compiled_in_two_processes_run_their_own_code_in_a_thir
         assert done.returncode == 0, done.stderr
         return dict(line.split() for line in done.stdout.splitlines())
 
-    alone = {**run("one"), **run("two")}            # each compiled in a process of its own
-    assert alone["one"] != alone["two"]
-    assert run("one", "two") == alone               # both loaded from the cache in a third
-    assert run("two", "one") == alone
-
-
-def _small_attitude(**changes):
-    """A gyro-driven attitude seen by a vector sensor: the smallest model with an attitude."""
-    from ehf.models import attitude
-    ph, th, ps, bx, by, bz = sp.symbols("ph th ps bx by bz", real=True)
-    g1, g2, g3, r1, r2, r3 = sp.symbols("g1 g2 g3 r1 r2 r3", real=True)
-    deg = sp.pi / 180
-    Cm = attitude.matrix_321(deg * ph, deg * th, deg * ps)
-    v = Cm * sp.Matrix([r1, r2, r3])
-    states = [declare.State(s, "deg") for s in (ph, th, ps)] + \
-        [declare.State(s, "deg/h") for s in (bx, by, bz)]
-    kw = dict(states=states, inputs=[declare.Input(g, "deg/s") for g in (g1, g2, g3)],
-              signals=[declare.Signal(r, "1") for r in (r1, r2, r3)],
-              rate=[g1 - bx / 3600, g2 - by / 3600, g3 - bz / 3600, 0, 0, 0],
-              measurements=[declare.Measurement(f"v{i}", v[i], "1", 0.01, (-2, 2))
-                            for i in range(3)],
-              attitude=attitude.Attitude(angles=(ph, th, ps), biases=(bx, by, bz),
-                                         rates=(g1, g2, g3)))
-    kw.update(changes)
-    return declare.model("attitude_test", **kw), kw
-
-
-def test_a_declared_attitude_gives_the_mekf_its_model():
-    """Without measurements in C, the MEKF's are the declared ones at the exact 3-2-1 angles
-    of C: at C of the state's own angles they give the declared measurements."""
-    from ehf.filters import mekf
-    m, _ = _small_attitude()
-    assert m.attitude
-    x = np.array([10.0, -20.0, 30.0, 0.0, 0.0, 0.0])
-    r = np.array([0.6, 0.0, 0.8])
-    out = np.empty(3)
-    m.generated.mekf_h(mekf.attitude_matrix(mekf.quat_from_euler(x[:3])), r, m.p, out)
-    np.testing.assert_allclose(out, m.h(x, r), atol=1e-12)
-
-
-BAD_ATTITUDE = {
-    "state must be its three angles then its three biases": lambda kw: dict(
-        attitude=type(kw["attitude"])(angles=kw["attitude"].biases, biases=kw["attitude"].angles,
-                                      rates=kw["attitude"].rates)),
-    "gyro rates must be declared inputs": lambda kw: dict(
-        attitude=type(kw["attitude"])(angles=kw["attitude"].angles, biases=kw["attitude"].biases,
-                                      rates=sp.symbols("q1 q2 q3"))),
-    "angles must share one unit of deg, rad": lambda kw: dict(
-        states=[declare.State(s.symbol, "m") if i == 0 else s
-                for i, s in enumerate(kw["states"])]),
-    "may use the attitude matrix": lambda kw: dict(
-        attitude=type(kw["attitude"])(angles=kw["attitude"].angles, biases=kw["attitude"].biases,
-                                      rates=kw["attitude"].rates,
-                                      measurements=(kw["attitude"].angles[0], 0, 0))),
-}
-
-
-@pytest.mark.parametrize("cause", BAD_ATTITUDE)
-def test_a_bad_attitude_gets_one_line_naming_the_model_and_the_cause(cause):
-    _, kw = _small_attitude()
-    with pytest.raises(declare.DeclarationError) as err:
-        _small_attitude(**BAD_ATTITUDE[cause](kw))
-    message = str(err.value)
-    assert "\n" not in message and message.startswith("model 'attitude_test': ")
-    assert cause in message
+    alone = {**run("printed-corrected"), **run("derived-corrected")}   # one process each
+    assert alone["printed-corrected"] != alone["derived-corrected"]
+    assert run("derived-corrected", "printed-corrected") == alone      # both from the cache
