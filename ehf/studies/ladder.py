@@ -44,7 +44,7 @@ import numpy as np
 import pandas as pd
 
 from ehf.filters import registry
-from ehf.models.cbers2 import simulate as sim, tuning
+from ehf.models.cbers2 import simulate as sim
 from ehf.runs import metrics, pipeline, scoring
 from ehf.models.cbers2 import OMEGA0, STATE
 from ehf.runs.options import ENGINE, Options, resolve_engine
